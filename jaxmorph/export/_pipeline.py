@@ -1,4 +1,5 @@
-"""`export_pattern`: a pattern directory -> printable files (per-material STL, one 3MF)."""
+"""`export_pattern`: a pattern directory -> printable files (per-material STL, one 3MF, and
+optionally grayscale-DLP layer images)."""
 
 import json
 from pathlib import Path
@@ -7,6 +8,8 @@ import numpy as np
 
 from ..io import load_bundle
 from ._formats import write_3mf, write_stl
+from ._layers import (LAYER_MANIFEST, _axis, _pixel_pair, _positive, _resolution, check_grey,
+                      layer_grid, write_layers)
 from ._solid import material_bodies, thicken
 
 PATTERN_FILE = "pattern.npz"
@@ -35,7 +38,9 @@ def read_pattern(path):
     return b.mesh, phase.astype(np.int64), b.metadata
 
 
-def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0):
+def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0, layers=False,
+                   layer_height=0.05, pixel=0.05, axis="z", resolution=None, grey_soft=128,
+                   grey_stiff=255, layers_zip=False):
     """Write the printable two-material shell of a pattern.
 
     **Arguments:**
@@ -46,9 +51,17 @@ def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0):
     - `thickness`: shell wall thickness (mm, > 0), split ±t/2 about the mid-surface.
     - `formats`: subset of `("stl", "3mf")`.
     - `scale`: factor on the coordinates (default 1: the design's mm).
+    - `layers`: also write grayscale-DLP layer images of the two bodies into `out_dir/layers/`
+      (`layer_00000.png`, … and `layers.json`; see `write_layers`), with `layer_height` (mm),
+      `pixel` (mm, or the printer's pitch with `resolution = (nx, ny)` pixels), build `axis`
+      (`"z"` default: the tube axis of jaxmorph's tubes, printed upright), `grey_soft`,
+      `grey_stiff` (1..255, different); `layers_zip`: also `out_dir/layers.zip` (implies
+      `layers`). Off by default (the other outputs do not depend on it).
 
     **Returns:** the manifest dict: per body `volume_mm3`, `area_mm2`, `triangles`,
-    `watertight`; `thickness_mm`, `total_volume_mm3`, `files`.
+    `watertight`; `thickness_mm`, `total_volume_mm3`, `files`; with `layers`, also `layers`
+    (the layer manifest without its per-layer list: grid, grey levels, voxel volumes and
+    their relative error against the bodies' volumes, overlap).
     """
     fm = tuple(formats)
     bad = [f for f in fm if f not in FORMATS]
@@ -58,11 +71,20 @@ def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0):
         raise ValueError(f"thickness must be finite and > 0 (mm), got {thickness!r}")
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be finite and > 0, got {scale!r}")
+    layers = bool(layers or layers_zip)
+    if layers:  # check before anything is written
+        _positive("layer_height", layer_height)
+        _pixel_pair(pixel)
+        _axis(axis)
+        _resolution(resolution)
+        check_grey(grey_soft, grey_stiff)
     mesh, phase, meta = read_pattern(pattern)
     X = np.asarray(mesh.points, float) * scale
     T = np.asarray(mesh.triangles, np.int64)
     bodies = material_bodies(X, T, phase, thickness, MATERIAL_NAMES)
     whole = thicken(X, T, thickness)
+    if layers:  # the printer frame must fit the part: also checked before writing
+        layer_grid(bodies, layer_height, pixel, axis, resolution)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -75,6 +97,18 @@ def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0):
                                "jaxmorph thickened shell, mm").name)
     if "3mf" in fm:
         files.append(write_3mf(out / "pattern.3mf", bodies).name)
+    layer_info = None
+    if layers:
+        lm = write_layers(bodies, out / "layers", layer_height, pixel, axis, resolution,
+                          grey_soft, grey_stiff, out / "layers.zip" if layers_zip else None)
+        layer_info = {k: v for k, v in lm.items() if k not in ("layers", "files")}
+        layer_info["manifest"] = f"layers/{LAYER_MANIFEST}"
+        layer_info["voxel_volume_rel_error"] = {
+            name: (lm["voxel_volume_mm3"][name] - b.volume) / b.volume if b.volume > 0 else None
+            for name, b in bodies.items()}
+        files.append(f"layers/{LAYER_MANIFEST}")
+        if layers_zip:
+            files.append("layers.zip")
     manifest = {
         "kind": "printable", "units": "mm", "thickness_mm": float(thickness),
         "scale": float(scale), "source": str(Path(pattern)),
@@ -88,5 +122,7 @@ def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0):
         "stiff_volume_fraction": float(bodies["stiff"].volume / max(whole.volume, 1e-300)),
         "files": files + ["export.json"],
     }
+    if layer_info is not None:
+        manifest["layers"] = layer_info
     (out / "export.json").write_text(json.dumps(manifest, indent=2))
     return manifest
