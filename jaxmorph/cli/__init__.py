@@ -8,9 +8,9 @@ line and converted to the package's MPa.
 import argparse
 import sys
 
-from . import _demo, _design, _mesh, _pattern, _verify, _export, _sweep, _run
+from . import _demo, _design, _mesh, _pattern, _refine, _verify, _export, _sweep, _run
 
-_COMMANDS = (_mesh, _demo, _pattern, _verify, _design, _sweep, _export, _run)
+_COMMANDS = (_mesh, _demo, _pattern, _verify, _refine, _design, _sweep, _export, _run)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,356 @@
+"""`jaxmorph refine PATTERN_DIR -o OUT`: refine a Turing pattern so that the printed two-material
+tube matches the design target better than the pattern taken straight from the orientation
+design.
+
+The design variables are a rotation δ (rad, one per node, optionally Helmholtz-filtered) of the
+fibre field that steers the reaction–diffusion system; the objective is the design problem's
+target error (the `CentrelineTarget` of the C/S/3D-C cases, rebuilt on the pattern mesh) of the
+two-material Neo-Hookean tube at the verification pressure. Gradients by reverse-mode autodiff
+through the smooth threshold, the reaction–diffusion steps and the implicit-differentiation
+VJP of the shell equilibrium (`PatternForward`); MMA (`optim.MMA`, host loop with a checkpoint
+per iteration, `resume`).
+
+The improvement is reported for the *printed* (0/1) pattern: before = the pattern directory's
+own phase; after = the 50 % threshold (`turing.threshold`) of the refined field, and also of
+that field run on to a steady state with the refined fibres (`steady`), each inflated with the
+two Neo-Hookean materials (Newton from scratch, not the smooth model).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import linalg, materials, optim, sensitivity, shell
+from ..design import CentrelineTarget, helmholtz_filter, problem_from_dict, target_centreline
+from ..design._problem import DesignProblem, _tube_sections
+from ..io import save_bundle, write_mesh
+from ..mesh import TriMesh, node_normals
+from ..turing import (Diffusion, Kinetics, TuringModel, connectivity, gershgorin_bound,
+                      orientation_statistics, simulate, surface_operator, threshold)
+from ..turing._operator import _ell_layout
+from ..verify import bend_angle, read_pattern, two_phase
+from ._forward import (PatternForward, check_variables, loss, padded_stiffness, relaxed,
+                       value_and_grad)
+
+REFINE_FILE = "refine.json"
+CHECKPOINT = "refine_checkpoint.npz"
+
+
+def model_from_metadata(meta: dict) -> TuringModel:
+    """The `TuringModel` recorded in a pattern directory's metadata (`turing.model_metadata`)."""
+    try:
+        m = meta["model"]
+        k, d = m["kinetics"], m["diffusion"]
+        return TuringModel(
+            kinetics=Kinetics(**{f: float(k[f]) for f in ("a_u", "b_u", "c_u", "d_u", "a_v", "b_v",
+                                                          "c_v", "d_v", "F_max", "G_max")}),
+            diffusion=Diffusion(l_u=float(d["l_u"]), l_v=float(d["l_v"]), w_u2=float(d["w_u2"]),
+                                w_v2=float(d["w_v2"]), w=float(d["w"]), reading=d["reading"]),
+            length_unit=float(m["length_unit_mm"]))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"pattern metadata lacks the Turing model ({e}); was the directory "
+                         "written by 'jaxmorph pattern'?") from None
+
+
+def target_objective(problem: DesignProblem, mesh: TriMesh) -> CentrelineTarget:
+    """The design problem's centreline target on `mesh` (e.g. the refined pattern mesh):
+    centroids of the wall's node rings against the target curve at their arc lengths."""
+    g, o = problem.geometry, problem.objective
+    if g["kind"] != "tube" or o["kind"] != "centreline":
+        raise ValueError(f"refinement needs a tube with a centreline target (cases c-shape, "
+                         f"s-shape, c-shape-3d, or a custom centreline objective); got geometry "
+                         f"{g['kind']!r}, objective {o['kind']!r}")
+    if "wall" not in mesh.element_sets:
+        raise ValueError(f"the pattern mesh has no 'wall' element set; sets: "
+                         f"{sorted(mesh.element_sets)}")
+    W, s = _tube_sections(mesh, g["length"])
+    return CentrelineTarget(W, target_centreline(o["curve"], o["angle_deg"], g["length"], s))
+
+
+def problem_of_pattern(meta: dict) -> DesignProblem:
+    """The design problem behind a pattern directory (its design directory's `summary.json`)."""
+    d = (meta.get("design") or {}).get("directory")
+    path = Path(d) / "summary.json" if d else None
+    if path is None or not path.is_file():
+        raise ValueError("cannot find the design problem of this pattern (its design directory's "
+                         f"summary.json: {path}); pass the case with --case or a --problem TOML")
+    return problem_from_dict(json.loads(path.read_text())["problem"])
+
+
+def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
+                  pressure=2e-3, thickness=1.0, stiff=materials.STIFF, soft=materials.SOFT,
+                  t_relax=500.0, filter_radius=2.0, fraction=0.5, solver=None,
+                  options=sensitivity.NewtonOptions(n_steps=4)) -> PatternForward:
+    """Assemble a `PatternForward` for a pattern on `mesh` (mm).
+
+    **Arguments:** `U`, `V` `(N,)` the steady pattern; `fibre` `(N, 3)` the design's fibres;
+    `model` its `TuringModel`; `objective` `J(state, params)`; `pressure` (MPa) and `thickness`
+    (mm) of the verification; `stiff`, `soft` materials; `t_relax` model time of the
+    reaction–diffusion steps per evaluation; `filter_radius` (mm, 0 = none) of the Helmholtz
+    filter on the rotation field; `fraction` stiff area; `solver` for the shell tangent (default
+    `linalg.make_solver`); `options` Newton settings.
+    """
+    for name, v in (("pressure", pressure), ("thickness", thickness), ("t_relax", t_relax)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+    if not (np.isfinite(filter_radius) and filter_radius >= 0):
+        raise ValueError(f"filter_radius must be ≥ 0 (mm), got {filter_radius!r}")
+    if not 0 < fraction < 1:
+        raise ValueError(f"fraction must lie in (0, 1), got {fraction!r}")
+    n = mesh.n_nodes
+    f0 = np.asarray(fibre, float)
+    if f0.shape != (n, 3) or not np.all(np.isfinite(f0)) or np.any(np.linalg.norm(f0, axis=1) == 0):
+        raise ValueError(f"fibre must be finite non-zero vectors of shape ({n}, 3), got {f0.shape}")
+    nrm = np.asarray(node_normals(mesh))
+    f0 = f0 - np.sum(f0 * nrm, axis=1, keepdims=True) * nrm  # tangent, unit
+    f0 /= np.linalg.norm(f0, axis=1, keepdims=True)
+    op = surface_operator(mesh, f0, model)
+    _, pos, _ = _ell_layout(np.asarray(mesh.triangles), n)
+    k = model.kinetics
+    corners = jnp.asarray(mesh.element_points()) / model.length_unit
+    Lu, Wu, Lv, Wv = model.diffusion.coefficients()
+    # A step stable for every fibre rotation: the Gershgorin bound of the isotropic operator
+    # with the longitudinal diffusivities bounds λ_max of every rotated one (see _forward).
+    iso = padded_stiffness(corners, jnp.broadcast_to(jnp.eye(3), (n, 3, 3)), op.triangles,
+                           jnp.asarray([Lu, Lu, Lv, Lv], jnp.float64), jnp.asarray(pos),
+                           op.nbr.shape)
+    bound = float(np.max(gershgorin_bound(eqx.tree_at(lambda o: o.stiff, op, iso))))
+    dt = 0.9 * 2.0 / (bound + max(float(k.d_u), float(k.d_v)))
+    smodel = shell.ShellModel.build(mesh, [shell.clamped("clamped")])
+    params = smodel.init_params(two_phase(np.zeros(mesh.n_elements, int), stiff, soft),
+                                thickness=thickness, pressure=pressure)
+    solver = linalg.make_solver(smodel.pattern) if solver is None else solver
+    filt = helmholtz_filter(mesh, float(filter_radius)).matrix if filter_radius > 0 else None
+    x0 = jnp.stack([jnp.asarray(U, jnp.float64), jnp.asarray(V, jnp.float64)])
+    if x0.shape != (2, n):
+        raise ValueError(f"U and V must have shape ({n},), got {np.shape(U)}, {np.shape(V)}")
+    return PatternForward(
+        op=op, pos=jnp.asarray(pos), corners=corners,
+        coefficients=jnp.asarray(model.diffusion.coefficients(), jnp.float64), kinetics=k,
+        normals=jnp.asarray(nrm), fibre0=jnp.asarray(f0), x0=x0, dt=jnp.asarray(dt),
+        filter_matrix=filt, params=params, shell_model=smodel, solver=solver, options=options,
+        objective=objective, stiff=stiff, soft=soft,
+        n_steps=int(np.ceil(t_relax / dt)), fraction=float(fraction))
+
+
+def printed_error(fwd: PatternForward, phase, tip_ring):
+    """Inflate the 0/1 `phase (M,)` (Newton from scratch): `{J, rms_mm, bend_deg}`."""
+    p = eqx.tree_at(lambda q: q.material, fwd.params, two_phase(np.asarray(phase), fwd.stiff,
+                                                                fwd.soft))
+    st = _equilibrium(p, fwd.shell_model, fwd.solver, fwd.options)
+    J = float(fwd.objective(st, p))
+    return {"J": J, "rms_mm": float(np.sqrt(2.0 * J)),
+            "bend_deg": float(bend_angle(st.x, p.X, tip_ring))}, st
+
+
+_equilibrium = eqx.filter_jit(sensitivity.equilibrium)
+
+
+class _Evaluations:
+    """Host side of the objective: `(J, dJ/dz)` with the previous state as Newton's warm
+    start, and a record of every evaluation (the best one is kept: MMA is not monotone)."""
+
+    def __init__(self, fwd: PatternForward, progress):
+        self.fwd, self.guess, self.progress = fwd, None, progress
+        self.records, self.best = [], None
+        self.t0 = time.perf_counter()
+
+    def __call__(self, z):
+        f, g, state = value_and_grad(self.fwd, jnp.asarray(z), self.guess)
+        self.guess = state
+        f = float(f)
+        self.records.append((f, time.perf_counter() - self.t0))
+        if self.best is None or f < self.best[0]:
+            self.best = (f, np.array(z))
+        if self.progress is not None:
+            print(f"[refine] eval {len(self.records):3d}  J {f:10.4f}  (RMS "
+                  f"{np.sqrt(2 * f):.3f} mm)  {self.records[-1][1]:7.1f} s",
+                  file=self.progress, flush=True)
+        return np.asarray(f, np.float64), np.asarray(g, np.float64)
+
+    def objective(self, z):
+        shapes = (jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct(z.shape, jnp.float64))
+        return jax.pure_callback(self, shapes, z)
+
+
+def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None,
+                   pressure_kpa=2.0, thickness=1.0, ratio=None, iterations=15,
+                   max_angle_deg=45.0, move=0.1, t_relax=500.0, filter_radius=2.0, steady=True,
+                   resume=False, progress=sys.stderr) -> dict:
+    """Refine a pattern directory; write the refined pattern directory `out_dir`.
+
+    **Arguments:** `pattern_dir` (from `jaxmorph pattern`); `problem` the design problem
+    (default: read from the pattern's design directory); `pressure_kpa`, `thickness` (mm),
+    `ratio` (stiff/soft modulus ratio, None = the S7 presets) of the verification; `iterations`
+    MMA iterations; `max_angle_deg` bound on |δ|; `move` MMA move limit (fraction of the
+    bound range); `t_relax` model time of reaction–diffusion per evaluation; `filter_radius`
+    (mm); `steady` also run the refined field to a steady state and report its printed error;
+    `resume` continue from `out_dir/refine_checkpoint.npz`.
+
+    **Writes** `pattern.npz` (+ `pattern.vtu`: U, V, phase, refined `fibre`, `rotation_deg`;
+    readable by `jaxmorph verify` and `jaxmorph export`), `pattern_unrolled.png` (before/after),
+    `history.csv`, `history.png`, `refine.json`. **Returns** the summary dict.
+    """
+    t_start = time.perf_counter()
+    if int(iterations) != iterations or iterations < 1:
+        raise ValueError(f"iterations must be an integer ≥ 1, got {iterations!r}")
+    if not 0 < max_angle_deg <= 90:
+        raise ValueError(f"max_angle_deg must lie in (0, 90], got {max_angle_deg!r}")
+    if not 0 < move <= 1:
+        raise ValueError(f"move must lie in (0, 1], got {move!r}")
+    mesh, U, phase0, fibre, meta = read_pattern(pattern_dir)
+    V = np.asarray(_read_V(pattern_dir, mesh.n_nodes))
+    problem = problem_of_pattern(meta) if problem is None else problem
+    objective = target_objective(problem, mesh)
+    model = model_from_metadata(meta)
+    stiff, soft = materials.STIFF, materials.SOFT
+    if ratio is not None:
+        if not (np.isfinite(ratio) and ratio > 0):
+            raise ValueError(f"ratio must be > 0, got {ratio!r}")
+        soft = stiff.scaled(1.0 / float(ratio))
+    fraction = float((meta.get("threshold") or {}).get("target_fraction", 0.5))
+    fwd = build_forward(mesh, U, V, fibre, model, objective, pressure=pressure_kpa * 1e-3,
+                        thickness=thickness, stiff=stiff, soft=soft, t_relax=t_relax,
+                        filter_radius=filter_radius, fraction=fraction)
+    tip = mesh.node_sets["tip_ring"]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    say = (lambda s: print(f"[refine] {s}", file=progress, flush=True)) if progress else (lambda s: None)
+
+    before, _ = printed_error(fwd, phase0, tip)
+    say(f"printed pattern before: J {before['J']:.4f}, centreline RMS {before['rms_mm']:.3f} mm, "
+        f"bend {before['bend_deg']:.2f}°  ({fwd.n_steps} RD steps per evaluation)")
+    ev = _Evaluations(fwd, progress)
+    lim = np.radians(max_angle_deg)
+    sol = optim.minimize(ev.objective, jnp.zeros(mesh.n_nodes), -lim, lim, jac=True,
+                         method="mma", max_iter=int(iterations), loop="host",
+                         checkpoint=out / CHECKPOINT, checkpoint_every=1, resume=resume,
+                         options={"move": float(move)})
+    z = check_variables(fwd, ev.best[1] if ev.best is not None else np.asarray(sol.x))
+    x = np.asarray(relaxed(fwd, z))
+    op = fwd.operator(z)
+    fib = np.asarray(fwd.fibres(z))
+    th = threshold(x[0], op, fraction)
+    after, _ = printed_error(fwd, np.asarray(th.phase), tip)
+    say(f"printed pattern after:  J {after['J']:.4f}, centreline RMS {after['rms_mm']:.3f} mm, "
+        f"bend {after['bend_deg']:.2f}°")
+    summary = {"pattern": str(pattern_dir), "case": problem.name, "nodes": mesh.n_nodes,
+               "triangles": mesh.n_elements, "pressure_kPa": float(pressure_kpa),
+               "thickness_mm": float(thickness), "modulus_ratio": float(stiff.C10 / soft.C10),
+               "iterations": int(sol.iterations), "evaluations": len(ev.records),
+               "max_angle_deg": float(max_angle_deg), "move": float(move),
+               "t_relax": float(t_relax), "rd_steps_per_evaluation": fwd.n_steps,
+               "rd_dt": float(fwd.dt), "filter_radius_mm": float(filter_radius),
+               "smooth_J_initial": ev.records[0][0] if ev.records else None,
+               "smooth_J_best": ev.best[0] if ev.best else None,
+               "before": before, "after": after,
+               "improvement_rms": 1.0 - after["rms_mm"] / before["rms_mm"],
+               "rotation_deg_max": float(np.degrees(np.max(np.abs(fwd.rotation(z))))),
+               "rotation_deg_rms": float(np.degrees(np.sqrt(np.mean(fwd.rotation(z) ** 2))))}
+    U_out, V_out, th_out = x[0], x[1], th
+    if steady:
+        res = simulate(surface_operator(mesh, fib, model), model.kinetics, x, t_max=5000.0,
+                       t_min=0.0, tol=1e-5)
+        th_s = threshold(res.U, surface_operator(mesh, fib, model), fraction)
+        st_err, _ = printed_error(fwd, np.asarray(th_s.phase), tip)
+        summary["after_steady"] = {**st_err, "t": res.t, "converged": res.converged,
+                                   "residual": res.residual}
+        say(f"refined field run to steady state (t = {res.t:g}): centreline RMS "
+            f"{st_err['rms_mm']:.3f} mm, bend {st_err['bend_deg']:.2f}°")
+    _write(out, mesh, fwd, model, meta, U_out, V_out, th_out, fib, np.asarray(fwd.rotation(z)),
+           phase0, ev.records, summary)
+    summary["seconds"] = round(time.perf_counter() - t_start, 2)
+    (out / REFINE_FILE).write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _read_V(pattern_dir, n):
+    from ..io import load_bundle
+
+    b = load_bundle(Path(pattern_dir) / "pattern.npz")
+    if "V" not in b.fields or np.shape(b.fields["V"]) != (n,):
+        raise ValueError(f"{pattern_dir}/pattern.npz: missing the inhibitor field 'V' ({n},)")
+    return b.fields["V"]
+
+
+def _write(out, mesh, fwd, model, meta, U, V, th, fib, rot, phase0, records, summary):
+    from ..turing import model_metadata
+
+    op = fwd.operator(jnp.zeros(mesh.n_nodes))
+    st = orientation_statistics(mesh, surface_operator(mesh, fib, model), U, th.level,
+                                length_unit=model.length_unit)
+    st.pop("angles_deg"), st.pop("lengths_mm")
+    phase = np.asarray(th.phase, np.int32)
+    st.update({"threshold_level": float(th.level), "stiff_area_fraction": float(th.area_fraction),
+               "connectivity": connectivity(op.triangles, phase, op.areas)})
+    new_meta = {**meta, "kind": "pattern", "model": model_metadata(model),
+                "threshold": {"level": float(th.level), "target_fraction": th.target},
+                "s5": _plain(st), "refined": summary}
+    save_bundle(out / "pattern.npz", mesh, {"U": U, "V": V, "phase": phase,
+                                            "stiff_fraction": np.asarray(th.stiff_fraction),
+                                            "fibre": fib, "rotation_deg": np.degrees(rot)},
+                _plain(new_meta))
+    write_mesh(out / "pattern.vtu", mesh, point_data={"U": U, "V": V, "fibre": fib,
+                                                       "rotation_deg": np.degrees(rot)},
+               cell_data={"phase": phase, "phase_before": np.asarray(phase0, np.int32)})
+    f = np.array([r[0] for r in records])
+    np.savetxt(out / "history.csv", np.column_stack([np.arange(1, len(f) + 1), f,
+                                                     np.sqrt(2 * f), [r[1] for r in records]]),
+               delimiter=",", header="evaluation,J_smooth_mm2,rms_mm,wall_s", comments="",
+               fmt="%.8g")
+    _plots(out, mesh, phase0, phase, f, summary)
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, (np.generic, np.ndarray)):
+        return x.tolist()
+    return x
+
+
+def _plots(out, mesh, phase0, phase, f, summary):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.tri import Triangulation
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.plot(np.arange(1, len(f) + 1), np.sqrt(2 * f), "o-", label="smooth model")
+    for key, style in (("before", "k--"), ("after", "g-")):
+        ax.axhline(summary[key]["rms_mm"], ls=style[1:], color=style[0],
+                   label=f"printed, {key}: {summary[key]['rms_mm']:.2f} mm")
+    ax.set_xlabel("evaluation")
+    ax.set_ylabel("centreline RMS error (mm)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "history.png", dpi=120)
+    plt.close(fig)
+    if mesh.uv is None:
+        return
+    uv = np.asarray(mesh.uv)
+    tri = np.asarray(mesh.triangles)
+    span = np.ptp(uv, axis=0)
+    mask = np.any(np.ptp(uv[tri], axis=1) > 0.5 * span, axis=1)
+    t = Triangulation(uv[:, 0], uv[:, 1], tri, mask=mask)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6))
+    for ax, ph, title in ((axes[0], phase0, f"before: RMS {summary['before']['rms_mm']:.2f} mm"),
+                          (axes[1], phase, f"refined: RMS {summary['after']['rms_mm']:.2f} mm")):
+        ax.tripcolor(t, facecolors=np.asarray(ph, float), cmap="Greys", vmin=0, vmax=1)
+        ax.set_title(f"stiff phase (black), {title}", fontsize=9)
+        ax.set_aspect("equal")
+    fig.tight_layout()
+    fig.savefig(out / "pattern_unrolled.png", dpi=130)
+    plt.close(fig)
