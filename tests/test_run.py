@@ -78,6 +78,29 @@ def test_stage_hashes_invalidate_downstream_only():
     assert pipeline.config_from_dict("c-shape").stage_hashes() == h  # deterministic
 
 
+def test_refine_stage_is_optional_and_sits_before_verify(tmp_path):
+    c = pipeline.config_from_dict("c-shape")
+    assert c.stages == pipeline.STAGES and "refine" not in c.to_dict()
+    r = pipeline.config_from_dict("c-shape", {"refine": {"iterations": 3}})
+    assert r.stages == ("design", "pattern", "refine", "verify")
+    h, hr = c.stage_hashes(), r.stage_hashes()
+    # refining changes the refine and verify hashes only
+    assert hr["design"] == h["design"] and hr["pattern"] == h["pattern"]
+    assert hr["verify"] != h["verify"]
+    hr2 = pipeline.config_from_dict("c-shape", {"refine": {"iterations": 3, "move": 0.2}}).stage_hashes()
+    assert hr2["pattern"] == hr["pattern"] and hr2["refine"] != hr["refine"]
+    assert hr2["verify"] != hr["verify"]
+    with pytest.raises(ValueError, match="refine.iterations"):
+        pipeline.config_from_dict("c-shape", {"refine": {"iterations": -1}})
+    with pytest.raises(ValueError, match="refine: unknown field"):
+        pipeline.config_from_dict("c-shape", {"refine": {"iters": 2}})
+    # command-line overrides go over the file
+    p = tmp_path / "run.toml"
+    p.write_text("[refine]\nmove = 0.2\n")
+    o = pipeline.load_config("c-shape", p, overrides={"refine": {"iterations": 4}})
+    assert o.refine["iterations"] == 4 and o.refine["move"] == 0.2
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("run")

@@ -1,5 +1,5 @@
 """One TOML config for the whole run: the design sections (`jaxmorph.design.SCHEMA`) plus
-`[pattern]` and `[verify]`, validated with errors that name the field."""
+`[pattern]`, `[verify]` and the optional `[refine]`, validated with errors that name the field."""
 
 from __future__ import annotations
 
@@ -41,6 +41,16 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "max_volume_ratio": ((int, float), 3.0, "positive"),
         "compare_design": (bool, True, None),
     },
+    # Beyond the paper (jaxmorph.refine): off unless iterations > 0; the verification then
+    # inflates the refined pattern (at [verify]'s pressure, thickness and ratio).
+    "refine": {
+        "iterations": (int, 0, "n>=0"),
+        "max_angle_deg": ((int, float), 45.0, "positive"),
+        "move": ((int, float), 0.1, "positive"),
+        "t_relax": ((int, float), 500.0, "positive"),
+        "filter_radius": ((int, float), 2.0, "nonnegative"),
+        "steady": (bool, True, None),
+    },
 }
 
 # `--quick`: the quick design mesh (edges ≈ 4 mm) refined twice (≈ 1 mm edges for the ≈ 4 mm
@@ -62,20 +72,32 @@ class RunConfig:
     problem: _design.DesignProblem
     pattern: dict
     verify: dict
+    refine: dict = dataclasses.field(
+        default_factory=lambda: {k: v[1] for k, v in STAGE_SCHEMA["refine"].items()})
+
+    @property
+    def stages(self) -> tuple[str, ...]:
+        """The stages this config runs, in order (`refine` only with `refine.iterations > 0`)."""
+        if self.refine["iterations"] > 0:
+            return ("design", "pattern", "refine", "verify")
+        return ("design", "pattern", "verify")
 
     def to_dict(self) -> dict:
-        """JSON-able: the design problem's sections plus `pattern` and `verify`."""
-        return {"case": self.case, "quick": self.quick, "design": self.problem.to_dict(),
-                "pattern": copy.deepcopy(self.pattern), "verify": copy.deepcopy(self.verify)}
+        """JSON-able: the design problem's sections plus `pattern`, `verify` (and `refine`
+        when it runs)."""
+        d = {"case": self.case, "quick": self.quick, "design": self.problem.to_dict(),
+             "pattern": copy.deepcopy(self.pattern), "verify": copy.deepcopy(self.verify)}
+        if "refine" in self.stages:
+            d["refine"] = copy.deepcopy(self.refine)
+        return d
 
     def stage_hashes(self) -> dict[str, str]:
         """Hash per stage of its own settings and of every upstream stage's (changing the
         design invalidates the pattern and the verification, not the other way round)."""
         d = self.to_dict()
         parts, out = [], {}
-        for stage, cfg in (("design", d["design"]), ("pattern", d["pattern"]),
-                           ("verify", d["verify"])):
-            parts.append(json.dumps(cfg, sort_keys=True, default=str))
+        for stage in self.stages:
+            parts.append(json.dumps(d[stage], sort_keys=True, default=str))
             out[stage] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
         return out
 
@@ -83,7 +105,8 @@ class RunConfig:
 def config_from_dict(case: str, d: dict | None = None, quick: bool = False) -> RunConfig:
     """Validate a nested dict: design sections as in `jaxmorph.design.SCHEMA` (applied over
     the built-in `case`, or the whole problem when `case == "custom"`), plus `[pattern]` and
-    `[verify]` (`STAGE_SCHEMA`). Unknown sections/fields raise `ValueError` naming them."""
+    `[verify]`, `[refine]` (`STAGE_SCHEMA`). Unknown sections/fields raise `ValueError` naming
+    them."""
     d = copy.deepcopy(d or {})
     if not isinstance(d, dict):
         raise ValueError(f"a run config must be a table/dict, got {type(d).__name__}")
@@ -118,9 +141,15 @@ def config_from_dict(case: str, d: dict | None = None, quick: bool = False) -> R
         raise ValueError(f"pattern.t_min ({vals['pattern']['t_min']}) must be <= pattern.t_max "
                          f"({vals['pattern']['t_max']})")
     return RunConfig(case=case, quick=bool(quick), problem=problem, pattern=vals["pattern"],
-                     verify=vals["verify"])
+                     verify=vals["verify"], refine=vals["refine"])
 
 
-def load_config(case: str, path=None, quick: bool = False) -> RunConfig:
-    """`config_from_dict` of a TOML file (or of nothing: the built-in case's defaults)."""
-    return config_from_dict(case, {} if path is None else read_toml(path), quick)
+def load_config(case: str, path=None, quick: bool = False, overrides: dict | None = None
+                ) -> RunConfig:
+    """`config_from_dict` of a TOML file (or of nothing: the built-in case's defaults), with
+    `overrides` (sections of fields, e.g. from the command line) applied over the file."""
+    d = {} if path is None else read_toml(path)
+    for sec, vals in (overrides or {}).items():
+        if isinstance(d.setdefault(sec, {}), dict):  # a non-table is reported by the validator
+            d[sec].update(vals)
+    return config_from_dict(case, d, quick)

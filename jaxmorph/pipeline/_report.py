@@ -15,6 +15,10 @@ FIGURES = {  # report section -> file, relative to the run directory
     "Deformed shapes (two-material pattern vs orientation design)": "figures/deformed_shapes.png",
     "Bend angle vs pressure (S8)": "verify/bend_angle.png",
 }
+REFINE_FIGURES = {  # only when the refine stage ran
+    "Refined pattern (before / after, unrolled surface)": "refine/pattern_unrolled.png",
+    "Refinement history (centreline RMS error)": "refine/history.png",
+}
 
 
 def _last(d: Path, prefix: str):
@@ -102,18 +106,22 @@ def write_report(run_dir, summary: dict) -> Path:
     lines = [f"# jaxmorph run: {summary['case']}{' (quick)' if summary['quick'] else ''}", "",
              cfg["design"].get("description", "") or "", "",
              "Stages: orientation design (`design/`) → Turing pattern (`pattern/`) → "
-             "two-material verification (`verify/`). Units: mm, kPa, degrees.", "",
+             + ("differentiable pattern refinement (`refine/`) → " if "refine" in summary else "")
+             + "two-material verification (`verify/`). Units: mm, kPa, degrees.", "",
              "| stage | config hash | skipped (resume) | seconds |", "|---|---|---|---|"]
     for st, s in summary["stages"].items():
         lines.append(f"| {st} | `{s['hash']}` | {'yes' if s['skipped'] else 'no'} | "
                      f"{_fmt(s['seconds'])} |")
     for sec, title in (("design", "Orientation design"), ("pattern", "Turing pattern (S5)"),
+                       ("refine", "Pattern refinement (printed pattern's centreline error)"),
                        ("verify", "Verification (two-material inflation, S8)")):
+        if sec not in summary:
+            continue
         lines += ["", f"## {title}", "", "| quantity | value |", "|---|---|"]
         for k, v in summary[sec].items():
             lines.append(f"| {k} | {_fmt(v)} |")
     lines += ["", "## Figures", ""]
-    for title, rel in FIGURES.items():
+    for title, rel in {**FIGURES, **REFINE_FIGURES}.items():
         if (run_dir / rel).is_file():
             lines += [f"### {title}", "", f"![{title}]({rel})", ""]
     lines += ["## Configuration", "", "```json", json.dumps(cfg, indent=2, default=str), "```",

@@ -14,8 +14,9 @@ import numpy as np
 from ._config import RunConfig
 
 # the file whose presence marks a finished stage (each stage writes it last)
-STAGE_FILES = {"design": "summary.json", "pattern": "stats.json", "verify": "summary.json"}
-STAGES = tuple(STAGE_FILES)
+STAGE_FILES = {"design": "summary.json", "pattern": "stats.json", "refine": "refine.json",
+               "verify": "summary.json"}
+STAGES = ("design", "pattern", "verify")  # the default run; `RunConfig.stages` adds "refine"
 
 
 def _say(progress, text):
@@ -46,7 +47,7 @@ def _mark(out_dir, stage, digest, finished, cfg, seconds=None):
 
 
 def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.stderr) -> dict:
-    """Run the three stages of `config` into `out_dir/{design,pattern,verify}` and write
+    """Run the stages of `config` into `out_dir/{design,pattern,[refine,]verify}` and write
     `out_dir/report.md`, `out_dir/figures/deformed_shapes.png` and `out_dir/summary.json`.
 
     `resume`: skip every stage whose summary file exists with the same config hash (the hash
@@ -55,7 +56,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
     **Returns:** the run summary (also `summary.json`): per stage its hash, whether it was
     skipped, seconds, and the headline numbers.
     """
-    from .. import design, turing, verify
+    from .. import design, refine, turing, verify
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -64,7 +65,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
     cfg = config.to_dict()
     done, seconds = {}, {}
     upstream_rerun = False
-    for stage in STAGES:
+    for stage in config.stages:
         skip = resume and not upstream_rerun and stage_finished(out, stage, hashes[stage])
         done[stage] = skip
         if skip:
@@ -97,12 +98,21 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                                 t_min=p["t_min"], tol=p["tol"], scheme=p["scheme"],
                                 solver=p["solver"], dt=p["dt"],
                                 progress=None if progress is None else True)
+        elif stage == "refine":
+            r, v = config.refine, config.verify
+            refine.refine_pattern(out / "pattern", d, problem=config.problem,
+                                  pressure_kpa=v["pressure_kpa"], thickness=v["thickness"],
+                                  ratio=v["ratio"], iterations=r["iterations"],
+                                  max_angle_deg=r["max_angle_deg"], move=r["move"],
+                                  t_relax=r["t_relax"], filter_radius=r["filter_radius"],
+                                  steady=r["steady"], progress=progress)
         else:
             v = config.verify
             prog = None if progress is None else (
                 lambda r: _say(progress, f"  {r}" if isinstance(r, str) else
                                f"  λ = {r.load_factor:.4f} {'ok' if r.converged else 'cut'}"))
-            verify.verify_pattern(out / "pattern", d, pressure_kpa=v["pressure_kpa"],
+            source = out / ("refine" if "refine" in config.stages else "pattern")
+            verify.verify_pattern(source, d, pressure_kpa=v["pressure_kpa"],
                                   steps=v["steps"], thickness=v["thickness"], refine=v["refine"],
                                   ratio=v["ratio"], control=v["control"],
                                   max_volume_ratio=v["max_volume_ratio"],
@@ -126,10 +136,19 @@ def collect_summary(out, config, hashes, skipped, seconds) -> dict:
     vs = json.loads((out / "verify" / "summary.json").read_text())
     s5 = ps.get("s5", {})
     pick = lambda d, keys: {k: d[k] for k in keys if k in d}  # noqa: E731
+    extra = {}
+    if "refine" in config.stages:
+        rs = json.loads((out / "refine" / "refine.json").read_text())
+        extra["refine"] = {
+            **{f"{k}_rms_mm": rs[k]["rms_mm"] for k in ("before", "after", "after_steady")
+               if k in rs},
+            **{f"{k}_bend_deg": rs[k]["bend_deg"] for k in ("before", "after", "after_steady")
+               if k in rs},
+            **pick(rs, ("improvement_rms", "iterations", "evaluations", "rotation_deg_max"))}
     return {
         "case": config.case, "quick": config.quick,
         "stages": {st: {"hash": hashes[st], "skipped": bool(skipped[st]),
-                        "seconds": seconds.get(st)} for st in STAGES},
+                        "seconds": seconds.get(st)} for st in config.stages},
         "design": pick(ds, ("objective_initial", "objective", "reduction", "iterations",
                             "bend_angle_deg", "initial_bend_angle_deg", "twist_angle_deg",
                             "centreline_rms_error_mm", "saddle_amplitude_mm", "nodes",
@@ -143,6 +162,7 @@ def collect_summary(out, config, hashes, skipped, seconds) -> dict:
                             "design_final_bend_angle_deg", "shape_rms_mm", "shape_max_mm",
                             "shape_rms_over_length", "final_volume_ratio", "modulus_ratio",
                             "stiff_area_fraction", "nodes", "triangles")),
+        **extra,
         "config": config.to_dict(),
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
     }
