@@ -5,7 +5,6 @@ smooth threshold → Neo-Hookean equilibrium → centreline error) against centr
 
 import json
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -37,7 +37,7 @@ from ..turing import (Diffusion, Kinetics, TuringModel, connectivity, gershgorin
                       orientation_statistics, simulate, surface_operator, threshold)
 from ..turing._operator import _ell_layout
 from ..verify import bend_angle, read_pattern, two_phase
-from ._forward import (PatternForward, check_variables, loss, padded_stiffness, relaxed,
+from ._forward import (PatternForward, check_variables, padded_stiffness, relaxed,
                        value_and_grad)
 
 REFINE_FILE = "refine.json"
