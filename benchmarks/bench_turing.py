@@ -1,16 +1,20 @@
-"""Explicit reaction–diffusion steps per second vs mesh size: jaxmorph.turing (P1 operator in
-padded-row layout, `lax.scan` chunks) side by side with a plain NumPy implementation (5-point
-stencil with `np.roll`) and py-pde (numba backend, explicit Euler), on a doubly periodic grid.
+"""Explicit reaction–diffusion steps per second vs mesh size: jaxmorph.turing (P1 operator,
+`lax.scan` chunks) side by side with a plain NumPy implementation (5-point stencil with
+`np.roll`) and py-pde (numba backend, explicit Euler), on a doubly periodic grid.
 
-jaxmorph runs twice: the general P1 surface operator (`SurfaceOperator`, a gather per step: what
-every mesh uses) and the same matrix as a stencil on the grid (`grid_operator`). The problem is
+jaxmorph runs twice: the general P1 surface operator (`SurfaceOperator`, padded-row layout, one
+gather per neighbour slot and step: what every mesh uses) and the same matrix as a stencil on the
+grid (`grid_operator`; steps in ghost-zone blocks of fused stencil passes). The problem is
 the same for all: seed kinetics, default (lateral) reading of Eq. 12,
 fibres along x, so D = diag(L, W) is axis-aligned and the P1 operator with lumped mass on the
 right-triangle grid *is* the 5-point stencil (checked: the final states agree). Same fixed step
 (0.9 × the explicit stability limit) for all. Compile/JIT time is reported separately and not
 counted in the rate. Also prints the IMEX (one KLU factorisation) step rate.
 
-Run: `.venv/bin/python benchmarks/bench_turing.py [--sizes 64 128 256 316] [--steps 200]`.
+Run: `.venv/bin/python benchmarks/bench_turing.py [--sizes 64 128 256 316] [--steps 400]`.
+No XLA flags are set; JAX uses all cores the process may run on (NumPy and py-pde one), so
+`taskset -c 0 ...` gives the one-core comparison. The load average is printed before and after
+(the machine may be shared).
 """
 
 import argparse
@@ -80,8 +84,11 @@ def main():
     model = T.TuringModel(length_unit=1.0)
     Lu, Wu, Lv, Wv = model.diffusion.coefficients()
     D = ((Lu, Wu), (Lv, Wv))
-    print(f"# machine: {platform.machine()}, {os.cpu_count()} cores, {platform.processor() or ''}"
-          f" JAX {jax.__version__} on {jax.default_backend()}")
+    print(f"# machine: {platform.machine()}, {os.cpu_count()} cores "
+          f"({len(os.sched_getaffinity(0))} usable), {platform.processor() or ''}"
+          f" JAX {jax.__version__} on {jax.default_backend()}; "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '(unset)')}")
+    print("# load average at start: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
     try:
         import pde
 
@@ -90,10 +97,11 @@ def main():
         args.no_pypde = True
     print(f"# steps/s (explicit Euler, 2 species, clamped kinetics), {args.steps} timed steps; "
           f"jax mesh = general P1 operator (gather), jax grid = the same matrix as a stencil; "
-          f"imex mesh = IMEX steps/s with one KLU factorisation (dt = 1)")
+          f"imex mesh = IMEX steps/s with one KLU factorisation (dt = 1); max|dx| = largest "
+          f"difference of any implementation's final U, V from NumPy's")
     hdr = (f"{'grid':>9} {'nodes':>7} {'jax mesh':>9} {'jax grid':>9} {'numpy':>7} "
            f"{'py-pde':>7} {'mesh/np':>7} {'grid/np':>7} {'grid/pde':>8} {'jax jit s':>9} "
-           f"{'pde jit s':>9} {'max|dU|':>9} {'imex mesh':>9}")
+           f"{'pde jit s':>9} {'max|dx|':>9} {'imex mesh':>9}")
     print(hdr)
     for n in args.sizes:
         L = n * 0.01  # h = 0.01 model units (resolves the 0.38 period with 38 nodes)
@@ -128,11 +136,13 @@ def main():
         U0, V0 = x0n[0].reshape(n, n), x0n[1].reshape(n, n)
         ns = max(20, steps // 4)
         t0 = time.perf_counter()
-        Un, _ = numpy_steps(U0, V0, D, (L / n, L / n), dt, ns)
+        Un, Vn = numpy_steps(U0, V0, D, (L / n, L / n), dt, ns)
         np_rate = ns / (time.perf_counter() - t0)
-        Uref, _ = numpy_steps(U0, V0, D, (L / n, L / n), dt, steps) if ns != steps else (Un, 0)
-        err = max(float(np.abs(r.U.reshape(n, n) - Uref).max()),
-                  float(np.abs(rg.U.reshape(n, n) - Uref).max()))
+        Uref, Vref = (numpy_steps(U0, V0, D, (L / n, L / n), dt, steps) if ns != steps
+                      else (Un, Vn))
+        # every implementation's final U and V against NumPy's
+        err = max(float(np.abs(res.U.reshape(n, n) - Uref).max()) for res in (r, rg))
+        err = max(err, max(float(np.abs(res.V.reshape(n, n) - Vref).max()) for res in (r, rg)))
         # py-pde
         pde_rate = pde_jit = np.nan
         if not args.no_pypde:
@@ -146,7 +156,8 @@ def main():
             t0 = time.perf_counter()
             step(state, 0.0, (steps - 0.5) * dt)  # stepper runs while t < t_end
             pde_rate = steps / (time.perf_counter() - t0)
-            err = max(err, float(np.abs(state[0].data - Uref).max()))
+            err = max(err, float(np.abs(state[0].data - Uref).max()),
+                      float(np.abs(state[1].data - Vref).max()))
         # IMEX with one KLU factorisation, dt = 1
         T.simulate(op, KIN, x0, scheme="imex", dt=1.0, t_max=20.0, tol=0.0, chunk=20)
         t0 = time.perf_counter()
@@ -156,6 +167,7 @@ def main():
               f"{pde_rate:>7.0f} {jax_rate / np_rate:>7.2f} {grid_rate / np_rate:>7.2f} "
               f"{grid_rate / pde_rate:>8.2f} {t_jit:>9.2f} {pde_jit:>9.2f} {err:>9.1e} "
               f"{imex_rate:>9.0f}", flush=True)
+    print("# load average at end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
 if __name__ == "__main__":

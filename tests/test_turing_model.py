@@ -174,6 +174,12 @@ def test_explicit_solver_matches_independent_numpy_stencil():
     assert res.steps == 300
     np.testing.assert_allclose(res.U, U.ravel(), atol=1e-11)
     np.testing.assert_allclose(res.V, V.ravel(), atol=1e-11)
+    # the grid path (ghost-zone blocks of stencil passes) against the same reference
+    rg = T.simulate(T.grid_operator(op, g), SEED, x0, scheme="explicit", dt=dt, t_max=300 * dt,
+                    tol=0.0, chunk=64)
+    assert rg.steps == 300
+    np.testing.assert_allclose(rg.U, U.ravel(), atol=1e-11)
+    np.testing.assert_allclose(rg.V, V.ravel(), atol=1e-11)
 
 
 def test_imex_solvers_agree_and_fixed_point_is_the_steady_equation():
@@ -237,3 +243,53 @@ def test_grid_stencil_operator_equals_the_mesh_operator():
         r1 = T.simulate(op, scheme="explicit", t_max=20.0, tol=0.0)
         r2 = T.simulate(go, scheme="explicit", dt=r1.dt, t_max=20.0, tol=0.0)
         np.testing.assert_allclose(r2.U, r1.U, atol=1e-10)
+
+
+def test_grid_halo_and_ghost_zone_blocks_equal_the_mesh_operator_steps():
+    # Grid explicit path: periodic halo, blocks of GRID_BLOCK steps whose valid region shrinks,
+    # a last block of the remaining steps (chunk lengths 1, < block, = block + 1, several
+    # blocks), block width clamped by a narrow grid (ny = 5 < GRID_BLOCK), a spatially varying
+    # oblique field (per-node 7-point stencil) and a per-node mass array: all against the
+    # SurfaceOperator's explicit steps.
+    nx, ny = 11, 5
+    g = T.periodic_grid(nx, ny, 0.55, 0.25)
+    th = 2 * np.pi * np.asarray(g.points[:, 0]) / 0.55 + 0.4
+    fib = jnp.stack([jnp.cos(th), jnp.sin(th), jnp.zeros_like(th)], axis=1)
+    model = T.TuringModel(diffusion=T.Diffusion(w=0.3), length_unit=1.0)
+    op = T.surface_operator(g, fib, model)
+    go = T.grid_operator(op, g)
+    assert go.coef.shape == (2, 7, nx, ny) and go.grid_mass.shape == (1, 1)
+    X = np.arange(3 * nx * ny, dtype=float).reshape(3, nx, ny)
+    np.testing.assert_array_equal(go.halo(jnp.asarray(X), 4),
+                                  np.pad(X, ((0, 0), (4, 4), (4, 4)), mode="wrap"))
+    with pytest.raises(ValueError, match="halo width"):
+        go.halo(jnp.asarray(X), ny + 1)
+    # the same operator with its (uniform) mass stored per node: the (nx, ny) mass branch
+    go_m = T.GridOperator(go.coef, go.mass, go.mass.reshape(nx, ny), go.offsets, go.shape)
+    x0 = T.initial_state(g.n_nodes, SEED, seed=2, amplitude=0.3)
+    dt = T.stable_time_step(op)
+    for chunk, n_steps in ((1, 3), (3, 3), (9, 9), (7, 40)):
+        kw = dict(scheme="explicit", dt=dt, t_max=n_steps * dt, tol=0.0, chunk=chunk)
+        r_mesh = T.simulate(op, SEED, x0, **kw)
+        for gop in (go, go_m):
+            r = T.simulate(gop, SEED, x0, **kw)
+            assert r.steps == r_mesh.steps == n_steps
+            np.testing.assert_allclose(r.U, r_mesh.U, atol=1e-12)
+            np.testing.assert_allclose(r.V, r_mesh.V, atol=1e-12)
+            np.testing.assert_allclose(r.residual, r_mesh.residual, rtol=1e-9)
+
+
+def test_explicit_rate_equals_the_surface_operator_diffusion_rate():
+    # the explicit step's slot-unrolled padded-row product is op.diffusion_rate (curved,
+    # closed mesh with rows of different lengths, so padding slots are exercised)
+    from jaxmorph.turing._integrate import _explicit_rate
+
+    tube = mesh.closed_tube(length=20.0, radius=5.0, n_circ=12)
+    fib = jnp.tile(jnp.array([0.3, 0.2, 1.0]), (tube.n_nodes, 1))
+    op = T.surface_operator(tube, fib, T.TuringModel(length_unit=5.0))
+    nbr = np.asarray(op.nbr)
+    assert (nbr == np.arange(tube.n_nodes)[None]).sum(axis=0).max() > 1  # padded rows
+    x = T.initial_state(tube.n_nodes, SEED, seed=4, amplitude=0.5)
+    ref = op.diffusion_rate(x)
+    np.testing.assert_allclose(_explicit_rate(op, x), ref, rtol=0,
+                               atol=1e-13 * float(jnp.abs(ref).max()))

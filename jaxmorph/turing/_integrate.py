@@ -6,7 +6,8 @@ steady-state detection between chunks:
 - `"explicit"` (forward Euler): `x⁺ = x + dt (−M⁻¹K x + R(x))`. Stable for
   `dt < dt_crit = 2 / max_s(λ_max(M⁻¹K_s) + d_s)` (the highest diffusion mode of each species,
   shifted by its linear decay); `stable_time_step` computes it. Cheapest per step; the step
-  shrinks with h² and with the largest diffusivity.
+  shrinks with h² and with the largest diffusivity. On a `GridOperator` (periodic grid) the
+  steps run as ghost-zone blocks of fused stencil passes (`_grid_explicit_chunk`).
 - `"imex"` (implicit diffusion, explicit kinetics): `(M + dt K_s) x_s⁺ = M (x_s + dt R_s(x))`,
   one factorisation of the two constant matrices for the whole run. Unconditionally stable for the
   diffusion; the kinetics limit dt to O(1). Its fixed points satisfy `K x = M R(x)` exactly, so
@@ -27,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import Kinetics, homogeneous_state, reaction
-from ._operator import SurfaceOperator, max_eigenvalue, to_dense_stiffness
+from ._operator import GridOperator, SurfaceOperator, max_eigenvalue, to_dense_stiffness
 
 SCHEMES = ("explicit", "imex")
 SOLVERS = ("auto", "dense", "klu", "cg")
@@ -162,11 +163,83 @@ def _have_klujax():
 # ---------------------------------------------------------------------------------------------
 
 
+# Explicit stepping. Measured at 316² (1e5 nodes) on one core (benchmarks/README.md, Turing):
+# the grid path went from ~1000 to ~5500 steps/s and the mesh path from ~430 to ~1090.
+
+# Steps per ghost-zone block of the grid path: one periodic halo exchange (XLA's concatenate,
+# ~0.5 ms for both species at 1e5 nodes) per block instead of per step. Steps per second at
+# 316² on one core: 1500 (1), 2500 (2), 4900 (4), 5300 (8), 5150 (16); 64²: 8 as good as 4.
+GRID_BLOCK = 8
+
+
+def _grid_block(op: GridOperator, kin, dt, U, V, h, fields):
+    """`h` explicit steps of both species on the grid from `(nx, ny)` fields `U`, `V`.
+
+    Ghost-zone blocking: pad once with an `h`-wide periodic halo, then each step updates the
+    nodes whose stencil lies inside the valid region, which shrinks by one node per side per
+    step; after `h` steps exactly the `(nx, ny)` grid is left. Ghost nodes repeat the arithmetic
+    of the nodes they copy, so the result is that of the per-step stencil. Every step is one
+    fused pass per species (shifted slices only, no copies). `fields = op.padded_fields(h)`.
+    Returns the final `(U, V)` and the pair before the last step.
+    """
+    coef, mass = fields
+    PU, PV = op.halo(U, h), op.halo(V, h)
+    prev = None
+    for s in range(h):
+        a, b = PU.shape[0] - 2, PU.shape[1] - 2
+        u, v = PU[1:1 + a, 1:1 + b], PV[1:1 + a, 1:1 + b]
+        win = (Ellipsis, slice(s + 1, s + 1 + a), slice(s + 1, s + 1 + b))
+        c = coef if coef.shape[-1] == 1 else coef[win]
+        m = mass if mass.shape[-1] == 1 else mass[win]
+        ru, rv = reaction(kin, u, v)
+        prev = (u, v)
+        # the step of `_explicit_chunk`: x + dt (−K x / m + R(x))
+        PU = u + dt * (-op.stencil(PU, c[0]) / m + ru)
+        PV = v + dt * (-op.stencil(PV, c[1]) / m + rv)
+        if s < h - 1:  # one fused pass per step: keep XLA from fusing (and recomputing) steps
+            PU, PV = jax.lax.optimization_barrier((PU, PV))
+    return (PU, PV), prev
+
+
+@jax.jit
+def _grid_explicit_chunk(x, op: GridOperator, kin, dt, length_marker):
+    """`_explicit_chunk` for a `GridOperator`: the state stays two `(nx, ny)` fields through the
+    chunk (no `(2, N)` reshapes or stacking per step) and advances in blocks of `GRID_BLOCK`
+    steps (`_grid_block`); the last block also returns the state before the last step."""
+    nx, ny = op.shape
+    k = min(GRID_BLOCK, nx, ny)
+    q, r = divmod(length_marker.shape[0] - 1, k)  # q full blocks, then one of r + 1 steps
+    fields = op.padded_fields(k)
+    X = x.reshape(2, nx, ny)
+
+    def body(c, _):
+        out, _ = _grid_block(op, kin, dt, c[0], c[1], k, fields)
+        return out, None
+
+    UV, _ = jax.lax.scan(body, (X[0], X[1]), None, length=q)
+    (U, V), (Up, Vp) = _grid_block(op, kin, dt, UV[0], UV[1], r + 1, op.padded_fields(r + 1))
+    x_new, x_prev = jnp.stack([U, V]), jnp.stack([Up, Vp])
+    return x_new.reshape(2, -1), jnp.max(jnp.abs(x_new - x_prev)) / dt
+
+
+def _explicit_rate(op, x):
+    """`−M⁻¹ K x` for the explicit step. For a `SurfaceOperator` this is `op.diffusion_rate`
+    with the padded-row sum unrolled over the K slots — one 1D gather, multiply and add per
+    slot, which XLA fuses into one pass — instead of the `(2, K, N)` gathered temporary and a
+    reduction (2.5× faster at 1e5 nodes; equal to rounding, tested)."""
+    if not isinstance(op, SurfaceOperator):
+        return op.diffusion_rate(x)
+    acc = 0.0
+    for k in range(op.nbr.shape[0]):
+        acc = acc + op.stiff[:, k] * x[:, op.nbr[k]]
+    return -acc / op.mass
+
+
 @jax.jit
 def _explicit_chunk(x, op, kin, dt, length_marker):
     def step(x, _):
         ru, rv = reaction(kin, x[0], x[1])
-        x_new = x + dt * (op.diffusion_rate(x) + jnp.stack([ru, rv]))
+        x_new = x + dt * (_explicit_rate(op, x) + jnp.stack([ru, rv]))
         return x_new, None
 
     x_prev, _ = jax.lax.scan(step, x, None, length=length_marker.shape[0] - 1)
@@ -262,7 +335,9 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
     while steps < n_total:
         k = int(min(chunk, n_total - steps))
         marker = jnp.zeros(k)  # its static length sets the scan length
-        if scheme == "explicit":
+        if scheme == "explicit" and isinstance(op, GridOperator):
+            x_new, r = _grid_explicit_chunk(x, op, kinetics, dt_j, marker)
+        elif scheme == "explicit":
             x_new, r = _explicit_chunk(x, op, kinetics, dt_j, marker)
         else:
             x_new, r = _imex_chunk(x, op, kinetics, dt_j, solve, marker)

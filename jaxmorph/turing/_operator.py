@@ -237,16 +237,25 @@ def gershgorin_bound(op: SurfaceOperator):
 
 class GridOperator(eqx.Module):
     """The same P1 operator as a `SurfaceOperator` on a `PeriodicGrid`, applied as a stencil:
-    shifted views of a wrap-padded array instead of a gather, so the whole explicit step fuses
-    into one pass over the grid (the fast path for the benchmarks; explicit scheme and `"cg"`).
+    shifted views of a periodically padded array instead of a gather (the fast path for the
+    benchmarks; explicit scheme and `"cg"`).
 
-    **Fields:** `offsets` (static, the stencil's (di, dj) in {−1, 0, 1}²), `coef` `(2, S, nx, ny)`
-    or `(2, S, 1, 1)` when every node has the same stencil (a uniform grid and fibre field),
-    `mass (N,)`, `shape` (static `(nx, ny)`).
+    **Fields:** `coef` `(2, S, nx, ny)`, or `(2, S, 1, 1)` when every node has the same stencil
+    (a uniform grid and fibre field; equal to 1e-12 relative); `mass (N,)` lumped nodal areas as
+    in the `SurfaceOperator`; `grid_mass` the same masses as `(nx, ny)`, or `(1, 1)` when uniform
+    to 1e-12 relative (used by the explicit grid steps); `offsets` (static, the stencil's
+    `(di, dj)` in {−1, 0, 1}² with a non-zero coefficient somewhere, always `(0, 0)`); `shape`
+    (static `(nx, ny)`).
+
+    Periodicity is a halo: `halo(X, h)` pads a `(..., nx, ny)` field with `h` wrapped rows and
+    columns, and `stencil(P, c)` applies the stencil to the interior of a padded array. The
+    explicit integrator pads once per block of `h` steps and lets the valid region shrink by
+    one node per step (ghost-zone blocking), so a step is one fused pass per species.
     """
 
     coef: jax.Array
     mass: jax.Array
+    grid_mass: jax.Array
     offsets: tuple = eqx.field(static=True)
     shape: tuple = eqx.field(static=True)
 
@@ -254,16 +263,36 @@ class GridOperator(eqx.Module):
     def n_nodes(self) -> int:
         return self.mass.shape[0]
 
-    def apply(self, x):
+    def halo(self, X, h):
+        """`(..., nx + 2h, ny + 2h)`: `X (..., nx, ny)` with `h` periodic ghost rows and columns
+        on each side (`1 ≤ h ≤ min(nx, ny)`)."""
         nx, ny = self.shape
-        out = []
-        for s in range(2):  # per species, 2D: XLA fuses pad, shifted views and sum in one loop
-            P = jnp.pad(x[s].reshape(nx, ny), 1, mode="wrap")
-            acc = 0.0
-            for k, (a, b) in enumerate(self.offsets):
-                acc = acc + self.coef[s, k] * P[1 + a:1 + a + nx, 1 + b:1 + b + ny]
-            out.append(acc.reshape(-1))
-        return jnp.stack(out)
+        if not 1 <= h <= min(nx, ny):
+            raise ValueError(f"halo width must lie in [1, {min(nx, ny)}], got {h}")
+        X = jnp.concatenate([X[..., nx - h:, :], X, X[..., :h, :]], axis=-2)
+        return jnp.concatenate([X[..., ny - h:], X, X[..., :h]], axis=-1)
+
+    def padded_fields(self, h):
+        """`(coef, grid_mass)` padded by `h` like the state (unchanged where stored once)."""
+        c = self.coef if self.coef.shape[-1] == 1 else self.halo(self.coef, h)
+        m = self.grid_mass if self.grid_mass.shape[-1] == 1 else self.halo(self.grid_mass, h)
+        return c, m
+
+    def stencil(self, P, c):
+        """Stencil of one species on the interior of a padded field: `P (a + 2, b + 2)` ->
+        `(a, b)`, `Σ_k c[k] P[shifted by offsets[k]]`; `c (S, a, b)` or `(S, 1, 1)`."""
+        a, b = P.shape[-2] - 2, P.shape[-1] - 2
+        acc = 0.0
+        for k, (di, dj) in enumerate(self.offsets):
+            acc = acc + c[k] * P[..., 1 + di:1 + di + a, 1 + dj:1 + dj + b]
+        return acc
+
+    def apply(self, x):
+        """`K x` for `x` of shape `(2, N)` (U and V), per species one fused 2D stencil pass."""
+        nx, ny = self.shape
+        X = x.reshape(2, nx, ny)
+        out = [self.stencil(self.halo(X[s], 1), self.coef[s]) for s in range(2)]
+        return jnp.stack(out).reshape(2, -1)
 
     def diffusion_rate(self, x):
         return -self.apply(x) / self.mass
@@ -272,6 +301,15 @@ class GridOperator(eqx.Module):
         """`(2, N)` diagonal of the stiffness matrices."""
         k = self.offsets.index((0, 0))
         return jnp.broadcast_to(self.coef[:, k], (2,) + self.shape).reshape(2, -1)
+
+
+def _collapse_uniform(field, axes):
+    """`field` reduced to size 1 along `axes` when it is constant there to 1e-12 relative."""
+    scale = np.abs(field).max()
+    if np.ptp(field, axis=axes).max() <= 1e-12 * scale:
+        idx = tuple(slice(0, 1) if i in axes else slice(None) for i in range(field.ndim))
+        return field[idx]
+    return field
 
 
 def grid_operator(op: SurfaceOperator, grid: PeriodicGrid) -> GridOperator:
@@ -294,8 +332,11 @@ def grid_operator(op: SurfaceOperator, grid: PeriodicGrid) -> GridOperator:
         if (a, b) == (0, 0):  # keep the real diagonal entry only, not the padding repeats
             hit = np.arange(nb.shape[0])[:, None] == first_self[None, :]
         coef[:, k] = np.sum(np.where(hit[None], st, 0.0), axis=1)
-    coef = coef.reshape(2, len(offsets), nx, ny)
-    scale = np.abs(coef).max()
-    if np.ptp(coef, axis=(2, 3)).max() <= 1e-12 * scale:
-        coef = coef[:, :, :1, :1]
-    return GridOperator(jnp.asarray(coef), op.mass, tuple(offsets), (nx, ny))
+    # Offsets whose entries are exactly zero everywhere (e.g. the diagonal neighbours of an
+    # axis-aligned tensor) are not part of the matrix: drop them from the stencil.
+    keep = [k for k, o in enumerate(offsets) if o == (0, 0) or np.any(coef[:, k] != 0.0)]
+    offsets, coef = [offsets[k] for k in keep], coef[:, keep]
+    coef = _collapse_uniform(coef.reshape(2, len(offsets), nx, ny), (2, 3))
+    grid_mass = _collapse_uniform(np.asarray(op.mass).reshape(nx, ny), (0, 1))
+    return GridOperator(jnp.asarray(coef), op.mass, jnp.asarray(grid_mass), tuple(offsets),
+                        (nx, ny))
