@@ -279,17 +279,16 @@ def test_grid_halo_and_ghost_zone_blocks_equal_the_mesh_operator_steps():
             np.testing.assert_allclose(r.residual, r_mesh.residual, rtol=1e-9)
 
 
-def test_explicit_rate_equals_the_surface_operator_diffusion_rate():
-    # the explicit step's slot-unrolled padded-row product is op.diffusion_rate (curved,
-    # closed mesh with rows of different lengths, so padding slots are exercised)
-    from jaxmorph.turing._integrate import _explicit_rate
-
+def test_slot_unrolled_apply_equals_the_dense_stiffness_product():
+    # SurfaceOperator.apply's slot-unrolled padded-row product is K x with the assembled
+    # matrix (curved, closed mesh with rows of different lengths, so padding slots are
+    # exercised; the dense matrix is scattered from the layout, not computed by apply)
     tube = mesh.closed_tube(length=20.0, radius=5.0, n_circ=12)
     fib = jnp.tile(jnp.array([0.3, 0.2, 1.0]), (tube.n_nodes, 1))
     op = T.surface_operator(tube, fib, T.TuringModel(length_unit=5.0))
     nbr = np.asarray(op.nbr)
     assert (nbr == np.arange(tube.n_nodes)[None]).sum(axis=0).max() > 1  # padded rows
     x = T.initial_state(tube.n_nodes, SEED, seed=4, amplitude=0.5)
-    ref = op.diffusion_rate(x)
-    np.testing.assert_allclose(_explicit_rate(op, x), ref, rtol=0,
+    ref = jnp.einsum("sij,sj->si", T.to_dense_stiffness(op), x)
+    np.testing.assert_allclose(op.apply(x), ref, rtol=0,
                                atol=1e-13 * float(jnp.abs(ref).max()))

@@ -222,24 +222,11 @@ def _grid_explicit_chunk(x, op: GridOperator, kin, dt, length_marker):
     return x_new.reshape(2, -1), jnp.max(jnp.abs(x_new - x_prev)) / dt
 
 
-def _explicit_rate(op, x):
-    """`−M⁻¹ K x` for the explicit step. For a `SurfaceOperator` this is `op.diffusion_rate`
-    with the padded-row sum unrolled over the K slots — one 1D gather, multiply and add per
-    slot, which XLA fuses into one pass — instead of the `(2, K, N)` gathered temporary and a
-    reduction (2.5× faster at 1e5 nodes; equal to rounding, tested)."""
-    if not isinstance(op, SurfaceOperator):
-        return op.diffusion_rate(x)
-    acc = 0.0
-    for k in range(op.nbr.shape[0]):
-        acc = acc + op.stiff[:, k] * x[:, op.nbr[k]]
-    return -acc / op.mass
-
-
 @jax.jit
 def _explicit_chunk(x, op, kin, dt, length_marker):
     def step(x, _):
         ru, rv = reaction(kin, x[0], x[1])
-        x_new = x + dt * (_explicit_rate(op, x) + jnp.stack([ru, rv]))
+        x_new = x + dt * (op.diffusion_rate(x) + jnp.stack([ru, rv]))
         return x_new, None
 
     x_prev, _ = jax.lax.scan(step, x, None, length=length_marker.shape[0] - 1)

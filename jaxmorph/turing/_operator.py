@@ -107,8 +107,14 @@ class SurfaceOperator(eqx.Module):
         return self.mass.shape[0]
 
     def apply(self, x):
-        """`K x` for `x` of shape `(2, N)` (U and V): one gather and a row sum."""
-        return jnp.sum(self.stiff * x[:, self.nbr], axis=1)
+        """`K x` for `x` of shape `(2, N)` (U and V): the padded-row sum unrolled over the K
+        slots — one 1D gather, multiply and add per slot, which XLA fuses into one pass —
+        instead of a `(2, K, N)` gathered temporary and a reduction (2.5× faster at 1e5 nodes,
+        `benchmarks/README.md`)."""
+        acc = 0.0
+        for k in range(self.nbr.shape[0]):  # K ≈ 7–10 slots, static
+            acc = acc + self.stiff[:, k] * x[:, self.nbr[k]]
+        return acc
 
     def diffusion_rate(self, x):
         """`−M⁻¹ K x`, `(2, N)`: the semi-discrete diffusion term."""
