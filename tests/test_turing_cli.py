@@ -117,3 +117,60 @@ def test_study_cases_change_the_named_parameters():
     assert cases["d_smaller_b_u"].diffusion.w == base.diffusion.w
     for m in cases.values():  # every panel keeps a homogeneous state inside the clamps
         T.homogeneous_state(m.kinetics)
+
+
+def test_connectivity_spanning_share_between_two_ends():
+    """Closed forms on a 4 × 1 sheet: stripes along x span x = 0 → 4, stripes across x do
+    not (except a phase that touches both ends)."""
+    sheet = mesh.flat_sheet(4.0, 1.0, 16, 4)
+    op = T.surface_operator(sheet, np.tile([1.0, 0.0, 0.0], (sheet.n_nodes, 1)))
+    c = np.asarray(sheet.points)[np.asarray(sheet.triangles)].mean(axis=1)
+    ends = (np.asarray(sheet.node_sets["x0"]), np.asarray(sheet.node_sets["x1"]))
+    along = (c[:, 1] < 0.5).astype(np.int32)  # stiff lower half, soft upper half: both span
+    r = T.connectivity(op.triangles, along, op.areas, ends=ends)
+    assert r["stiff"]["spanning_share"] == 1.0 and r["soft"]["spanning_share"] == 1.0
+    across = ((c[:, 0] // 1.0) % 2 == 0).astype(np.int32)  # x in [0,1), [2,3) stiff
+    r = T.connectivity(op.triangles, across, op.areas, ends=ends)
+    assert r["stiff"]["components"] == 2 and r["soft"]["components"] == 2
+    assert r["stiff"]["spanning_share"] == 0.0 and r["soft"]["spanning_share"] == 0.0
+    # a stiff bar along y = 0.5 broken by one soft column: neither half spans; soft joins
+    bar = ((np.abs(c[:, 1] - 0.5) < 0.25) & (np.abs(c[:, 0] - 2.0) > 0.25)).astype(np.int32)
+    r = T.connectivity(op.triangles, bar, op.areas, ends=ends)
+    assert r["stiff"]["components"] == 2 and r["stiff"]["spanning_share"] == 0.0
+    assert r["soft"]["components"] == 1 and r["soft"]["spanning_share"] == 1.0
+    assert "spanning_share" not in T.connectivity(op.triangles, bar, op.areas)["stiff"]
+    with pytest.raises(ValueError, match="pair"):
+        T.connectivity(op.triangles, bar, op.areas, ends=(ends[0],))
+    with pytest.raises(ValueError, match=r"ends\[1\].*outside"):
+        T.connectivity(op.triangles, bar, op.areas, ends=(ends[0], np.array([10**6])))
+    with pytest.raises(ValueError, match=r"ends\[0\].*integer"):
+        T.connectivity(op.triangles, bar, op.areas, ends=(np.array([0.5]), ends[1]))
+
+
+def test_study_panel_d_breaks_the_stiff_phase_with_equal_anisotropy(tmp_path):
+    """Figure S2 (d) on the quick tube section: with Eq. 12 as printed and l_u = l_v = 8 (U
+    and V equally anisotropic), b_u − 0.02 moves F* from 0.50 to 0.40 F_max and the stiff
+    stripes break: less of the stiff phase spans the tube end to end and more stiff
+    components; the soft phase joins into fewer, larger components. (With the default lateral
+    reading, l = 0.1, the stripes stay unbroken: spanning 1.0 / 1.0 in both panels; see
+    benchmarks/README.md.)"""
+    base = T.TuringModel(diffusion=T.Diffusion(l_u=8.0, l_v=8.0, reading="literal"))
+    table = T.study(tmp_path, quick=True, base=base, panels=("a_original", "d_smaller_b_u"))
+    a, d = table["panels"]["a_original"], table["panels"]["d_smaller_b_u"]
+    assert a["F_star_over_F_max"] == pytest.approx(0.496, abs=1e-3)
+    assert d["F_star_over_F_max"] == pytest.approx(0.396, abs=1e-3)
+    assert a["order_parameter"] > 0.9  # panel (a): stripes along the helix
+    assert a["stiff_spanning_share"] > 0.95  # ... that run end to end
+    assert d["stiff_spanning_share"] < 0.8 * a["stiff_spanning_share"]
+    assert d["stiff_components"] > a["stiff_components"]
+    assert d["soft_components"] < a["soft_components"]
+    assert d["soft_largest_share"] > a["soft_largest_share"]
+    assert d["soft_spanning_share"] >= a["soft_spanning_share"]
+    assert d["natural_stiff_fraction"] < a["natural_stiff_fraction"] - 0.03  # U > U*
+    saved = json.loads((tmp_path / "study.json").read_text())
+    assert saved["panels"]["d_smaller_b_u"]["stiff_spanning_share"] == d["stiff_spanning_share"]
+    stats = json.loads((tmp_path / "d_smaller_b_u" / "stats.json").read_text())
+    assert stats["s5"]["connectivity"]["stiff"]["spanning_share"] == d["stiff_spanning_share"]
+    assert (tmp_path / "study.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="panels"):
+        T.study(tmp_path / "x", quick=True, panels=("e_unknown",))

@@ -20,7 +20,12 @@ def register(sub):
         "Model: seed S4 parameters except l_u = l_v = --l (default 0.1, seed 1); Eq. 12 read as\n"
         "L = l^2, W = (w_s w)^2 ('lateral', default) or as printed, L = l^2 W ('literal').\n"
         "One model length unit = --length-unit mm (default 10: stripe period ≈ 4-5 mm). The study\n"
-        "uses the same model options as panel (a).",
+        "uses the same model options as panel (a) and reports per panel the stripe period, the\n"
+        "alignment and the connectivity of the 50 %-area pattern: components and the share of\n"
+        "each phase spanning the tube from one end ring to the other. Panel (d) (smaller b_u:\n"
+        "stiff phase breaks up, soft phase joins) shows with equal anisotropy of U and V,\n"
+        "'--reading literal --l 8', not with the default (stripes stay unbroken; see\n"
+        "benchmarks/README.md, 'Figure S2 panel (d)').",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("target", metavar="DIR|study",
                    help="a design directory, or the word 'study' for the Figure S2 study")
@@ -46,7 +51,9 @@ def register(sub):
     p.add_argument("--refine", type=int, default=0,
                    help="midpoint subdivisions of the design mesh before the run (default 0: the "
                    "pattern lives on the design mesh)")
-    p.add_argument("--quick", action="store_true", help="study: shorter, coarser tube section")
+    p.add_argument("--quick", action="store_true",
+                   help="study: shorter, coarser tube section (20 mm, 128 around; default 40 mm, "
+                   "192 around)")
     p.add_argument("--angle", type=float, default=30.0,
                    help="study: helical fibre angle from the axis, degrees (default 30)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -16,7 +16,8 @@
 - `alignment_score`: a differentiable counterpart of ⟨cos 2δ⟩ that needs no iso-line
   extraction: the iso-lines of U are perpendicular to ∇U, so `cos 2δ = 1 − 2 (n·ĝ)²` at every
   point; averaged with weight |∇U| (the coarea formula: iso-line length over all levels).
-- `connectivity`: connected components of each phase across shared triangle edges (Figure S2d).
+- `connectivity`: connected components of each phase across shared triangle edges and, given
+  two end node sets, the share of each phase that spans from one end to the other (Figure S2d).
 """
 
 import equinox as eqx
@@ -230,24 +231,54 @@ def _components(triangles, member):
     return np.where(member, lab, -1)
 
 
-def connectivity(triangles, phase, areas):
+def connectivity(triangles, phase, areas, ends=None):
     """Connectivity of both phases (edge-connected triangles).
 
+    **Arguments:** `triangles (M, 3)`, `phase (M,)` (1 = stiff, 0 = soft), `areas (M,)`;
+    `ends`: optional pair `(nodes_a, nodes_b)` of node-index arrays, e.g. the two end rings
+    of a tube section (`node_sets["bottom"]`, `node_sets["top"]`).
+
     **Returns:** dict with, for `stiff` and `soft`: `components` (count), `largest_share` (area
-    of the largest component / area of the phase). A fully connected stiff network has
-    `largest_share = 1`; isolated stiff spots give many components and a small share.
+    of the largest component / area of the phase); with `ends` also `spanning_share`: the area
+    share of the phase in components that touch both ends (a triangle touches an end when one of
+    its corners is in it). A fully connected stiff network has `largest_share = 1`; isolated
+    stiff spots give many components and a small share. On a tube with stripes along a helix
+    every stripe is its own component (`largest_share ≈ 1 / stripes`) but spans the tube
+    (`spanning_share = 1`); broken stripes and spots do not span (Figure S2d).
     """
+    tri = np.asarray(triangles)
     phase = np.asarray(phase).astype(bool)
     a = np.asarray(areas)
+    touch = None
+    if ends is not None:
+        if len(ends) != 2:
+            raise ValueError(f"ends must be a pair (nodes_a, nodes_b), got {len(ends)} items")
+        n = int(tri.max()) + 1
+        touch = []
+        for k, nodes in enumerate(ends):
+            nodes = np.asarray(nodes)
+            if nodes.ndim != 1 or nodes.size == 0 or not np.issubdtype(nodes.dtype, np.integer):
+                raise ValueError(f"ends[{k}] must be a non-empty 1-D integer array of node "
+                                 f"indices, got shape {nodes.shape}, dtype {nodes.dtype}")
+            if nodes.min() < 0 or nodes.max() >= n:
+                raise ValueError(f"ends[{k}] has node indices outside [0, {n})")
+            inside = np.zeros(n, bool)
+            inside[nodes] = True
+            touch.append(inside[tri].any(axis=1))
     out = {}
     for name, member in (("stiff", phase), ("soft", ~phase)):
-        lab = _components(triangles, member)
-        lab = lab[member]
-        if lab.size == 0:
+        lab = _components(tri, member)
+        if not member.any():
             out[name] = {"components": 0, "largest_share": 0.0}
+            if touch is not None:
+                out[name]["spanning_share"] = 0.0
             continue
-        _, inv = np.unique(lab, return_inverse=True)
+        _, inv = np.unique(lab[member], return_inverse=True)
         comp_area = np.bincount(inv, weights=a[member])
         out[name] = {"components": int(len(comp_area)),
                      "largest_share": float(comp_area.max() / comp_area.sum())}
+        if touch is not None:
+            both = np.intersect1d(lab[member & touch[0]], lab[member & touch[1]])
+            spans = member & np.isin(lab, both)
+            out[name]["spanning_share"] = float(a[spans].sum() / a[member].sum())
     return out

@@ -14,6 +14,7 @@ import time
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..io import save_bundle, write_mesh
@@ -22,7 +23,7 @@ from ._design import helical_fibres, read_design, subdivide
 from ._integrate import simulate
 from ._model import Diffusion, TuringModel, homogeneous_state, linear_stability
 from ._operator import surface_operator
-from ._pattern import connectivity, orientation_statistics, threshold
+from ._pattern import connectivity, element_fraction_above, orientation_statistics, threshold
 
 
 def model_metadata(model: TuringModel):
@@ -214,7 +215,13 @@ def make_pattern(design_dir, out_dir, model: TuringModel = TuringModel(), refine
 
 def study_cases(base: TuringModel = TuringModel()):
     """The four panels of Figure S2: (a) original; (b) smaller w (finer); (c) larger w
-    (coarser); (d) smaller b_u (less connected stiff phase). w × 0.7 and × 1.4; b_u − 0.02."""
+    (coarser); (d) smaller b_u (less connected stiff phase). w × 0.7 and × 1.4; b_u − 0.02.
+
+    Decreasing b_u moves the homogeneous state towards the lower clamp of F (seed: U* = 3.8,
+    F* = 0.114 = 0.50 F_max; b_u = −0.10: U* = 3.03, F* = 0.091 = 0.40 F_max), so the stiff
+    (high-U) phase becomes the minority of the kinetics and breaks into dashes and spots —
+    where the diffusion lets it: see `study` and benchmarks/README.md, "Figure S2 panel (d)".
+    """
     d, k = base.diffusion, base.kinetics
     import equinox as eqx
 
@@ -229,42 +236,102 @@ def study_cases(base: TuringModel = TuringModel()):
 STUDY_BASE = TuringModel(diffusion=Diffusion(l_u=0.1, l_v=0.1))
 
 
+def panel_measures(run, model: TuringModel, ends):
+    """Figure S2 numbers of one `run_pattern` result: the homogeneous state and where F* sits
+    between its clamps, stripe period and alignment, and the connectivity of both phases of
+    the printed (thresholded) pattern, with the share of each phase that spans between the
+    node sets `ends` (the two end rings of the tube), also at the kinetics' natural level
+    U = U* (the stiff area there shows the minority/majority shift that b_u causes);
+    `F_at_max_share`, `F_at_zero_share`: area shares (lumped mass) where the production F sits
+    on its upper / lower clamp.
+
+    **Returns:** JSON-able dict (lengths in mm).
+    """
+    k = model.kinetics
+    u_s, v_s = homogeneous_state(k)
+    f_s = k.a_u * u_s + k.b_u * v_s + k.c_u
+    st, op, U = run["stats"], run["op"], jnp.asarray(run["result"].U)
+    conn = connectivity(op.triangles, run["thresholded"].phase, op.areas, ends=ends)
+    sf = np.asarray(element_fraction_above(U[op.triangles], u_s))
+    a = np.asarray(op.areas)
+    nat = connectivity(op.triangles, sf > 0.5, op.areas, ends=ends)
+    F = k.a_u * run["result"].U + k.b_u * run["result"].V + k.c_u  # unclamped production
+    m = np.asarray(op.mass)
+    return {"w": float(model.diffusion.w), "b_u": float(k.b_u), "U_star": u_s, "V_star": v_s,
+            "F_star": float(f_s), "F_star_over_F_max": float(f_s / k.F_max),
+            "period_mm": st["stripe_period_mm"], "expected_period_mm": st["expected_period_mm"],
+            "order_parameter": st["order_parameter"],
+            "stiff_components": conn["stiff"]["components"],
+            "stiff_largest_share": conn["stiff"]["largest_share"],
+            "stiff_spanning_share": conn["stiff"]["spanning_share"],
+            "soft_components": conn["soft"]["components"],
+            "soft_largest_share": conn["soft"]["largest_share"],
+            "soft_spanning_share": conn["soft"]["spanning_share"],
+            "F_at_max_share": float(np.sum(m[F >= k.F_max]) / np.sum(m)),
+            "F_at_zero_share": float(np.sum(m[F <= 0.0]) / np.sum(m)),
+            "natural_stiff_fraction": float(np.sum(a * sf) / np.sum(a)),
+            "natural_stiff_spanning_share": nat["stiff"]["spanning_share"],
+            "natural_soft_spanning_share": nat["soft"]["spanning_share"]}
+
+
 def study(out_dir, quick=False, angle_deg=30.0, seed=0, progress=None, t_max=5000.0,
-          base: TuringModel = STUDY_BASE):
+          base: TuringModel = STUDY_BASE, panels=None, length=None, n_circ=None):
     """Run the Figure S2 study on a tube section (open cylinder of the default radius 10 mm,
     length 40 mm, or 20 mm with `quick`) with a helical fibre field at `angle_deg` from the axis.
 
-    `base` is the panel (a) model: the seed parameters with `l_u = l_v = 0.1` (with the seed's
-    `l = 1` the helical stripes do not form on a bounded tube section: see `run_pattern`).
+    `base` is the panel (a) model. Default `STUDY_BASE`: the seed parameters with the lateral
+    reading of Eq. 12 and `l_u = l_v = 0.1` (with the seed's `l = 1` the helical stripes do not
+    form on a bounded tube section: see `run_pattern`). Panels (a)–(c) work with it; panel (d)
+    does not: U diffuses 200× faster along the fibres than across them, V 8×, so along the
+    fibres D_v/D_u = 1, below the Turing ratio (9.3 at b_u = −0.08, 12.6 at −0.10): no mode
+    can modulate a stripe along its length, and the stripes stay unbroken for every b_u that
+    still makes a pattern. Eq. 12 as printed with `l_u = l_v = 8` (`Diffusion(l_u=8, l_v=8,
+    reading="literal")`: the same anisotropy for U and V, so D_v/D_u = 25 in every direction)
+    breaks the stiff phase in (d), at the cost of defects in (a) (⟨cos 2δ⟩ 0.78–0.999).
 
-    Writes one pattern directory per panel under `out_dir`, `study.png` (the four unrolled
+    Connectivity measure (per panel, in `study.json` and the plot titles): the share of each
+    phase's area in components that span the tube from one end ring to the other
+    (`connectivity(..., ends=)`), on the printed pattern (threshold at 50 % stiff area); the
+    component count, the largest component's share, and the same spanning shares at the natural
+    level U = U* are reported too. `panels`: names from `study_cases` to run (default all);
+    `length` (mm), `n_circ`: override the tube section (a test-size mesh).
+
+    Writes one pattern directory per panel under `out_dir`, `study.png` (the unrolled
     patterns) and `study.json` (period, alignment, connectivity per panel). Returns the table.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    length, n_circ = (20.0, 128) if quick else (40.0, 192)
+    cases = study_cases(base)
+    names = list(cases) if panels is None else list(panels)
+    unknown = [n for n in names if n not in cases]
+    if unknown or not names:
+        raise ValueError(f"panels must be a non-empty selection of {list(cases)}, got {names}")
+    length0, n_circ0 = (20.0, 128) if quick else (40.0, 192)
+    length = length0 if length is None else length
+    n_circ = n_circ0 if n_circ is None else n_circ
     mesh = open_cylinder(length=length, radius=10.0, n_circ=n_circ)
     fibre = helical_fibres(mesh, np.radians(angle_deg))
+    ends = (np.asarray(mesh.node_sets["bottom"]), np.asarray(mesh.node_sets["top"]))
     rows, runs = {}, {}
-    for name, model in study_cases(base).items():
+    for name in names:
+        model = cases[name]
         t0 = time.perf_counter()
         run = run_pattern(mesh, fibre, model, seed=seed, progress=progress, t_max=t_max)
+        row = panel_measures(run, model, ends)
+        for ph in ("stiff", "soft"):  # the pattern directory's stats carry the spanning share
+            run["connectivity"][ph]["spanning_share"] = row[f"{ph}_spanning_share"]
         write_pattern(out / name, run, model, {"study_panel": name})
-        st = run["stats"]
-        rows[name] = {"w": float(model.diffusion.w), "b_u": float(model.kinetics.b_u),
-                      "period_mm": st["stripe_period_mm"],
-                      "expected_period_mm": st["expected_period_mm"],
-                      "order_parameter": st["order_parameter"],
-                      "stiff_components": st["connectivity"]["stiff"]["components"],
-                      "stiff_largest_share": st["connectivity"]["stiff"]["largest_share"],
-                      "soft_components": st["connectivity"]["soft"]["components"],
-                      "soft_largest_share": st["connectivity"]["soft"]["largest_share"],
-                      "t": run["result"].t, "converged": run["result"].converged,
-                      "seconds": round(time.perf_counter() - t0, 2)}
+        row.update({"t": run["result"].t, "converged": run["result"].converged,
+                    "seconds": round(time.perf_counter() - t0, 2)})
+        rows[name] = row
         runs[name] = run
     _plot_study(out / "study.png", runs, rows)
-    table = {"base_model": model_metadata(base), "mesh": {"kind": "open_cylinder", "length_mm": length, "radius_mm": 10.0,
+    table = {"base_model": model_metadata(base),
+             "mesh": {"kind": "open_cylinder", "length_mm": length, "radius_mm": 10.0,
                       "n_circ": n_circ, "nodes": mesh.n_nodes, "fibre_angle_deg": angle_deg},
+             "threshold": "50 % stiff area (printed pattern); natural_* at U = U*",
+             "connectivity_measure": "spanning_share: area share of the phase in components "
+                                     "touching both end rings of the tube",
              "panels": rows}
     (out / "study.json").write_text(json.dumps(_jsonable(table), indent=2))
     return table
@@ -277,8 +344,8 @@ def _plot_study(path, runs, rows):
     import matplotlib.pyplot as plt
     from matplotlib.tri import Triangulation
 
-    fig, axes = plt.subplots(4, 1, figsize=(8, 12))
-    for ax, (name, run) in zip(axes, runs.items()):
+    fig, axes = plt.subplots(1, len(runs), figsize=(3.4 * len(runs), 8), squeeze=False)
+    for ax, (name, run) in zip(axes[0], runs.items()):
         mesh = run["mesh"]
         uv = np.asarray(mesh.uv)
         tri = np.asarray(mesh.triangles)
@@ -288,10 +355,14 @@ def _plot_study(path, runs, rows):
         ax.tripcolor(t, facecolors=np.asarray(run["thresholded"].phase, float), cmap="Greys",
                      vmin=0, vmax=1)
         r = rows[name]
-        ax.set_title(f"{name}: w = {r['w']:.3g}, b_u = {r['b_u']:.3g}, period "
-                     f"{r['period_mm']:.2f} mm, stiff components {r['stiff_components']} "
-                     f"(largest {100 * r['stiff_largest_share']:.0f}%)", fontsize=9)
+        ax.set_title(f"{name}\nw = {r['w']:.3g}, b_u = {r['b_u']:.3g}, F*/F_max = "
+                     f"{r['F_star_over_F_max']:.2f}\nperiod {r['period_mm']:.2f} mm, "
+                     f"<cos 2δ> = {r['order_parameter']:.2f}\nend-to-end spanning: stiff "
+                     f"{100 * r['stiff_spanning_share']:.0f}%, soft "
+                     f"{100 * r['soft_spanning_share']:.0f}%\ncomponents: stiff "
+                     f"{r['stiff_components']}, soft {r['soft_components']}", fontsize=8)
         ax.set_aspect("equal")
+        ax.set_xlabel("z (mm)")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
