@@ -116,12 +116,14 @@ def test_refine_cli_improves_the_smooth_objective_and_writes_a_pattern(pattern_d
     s = json.loads((out / "refine.json").read_text())
     assert s["smooth_J_best"] <= s["smooth_J_initial"]
     assert s["evaluations"] >= 2
-    for f in ("pattern.npz", "pattern.vtu", "history.csv", "history.png"):
+    for f in ("pattern.npz", "pattern.vtu", "stats.json", "history.csv", "history.png",
+              "before_after.png"):
         assert (out / f).exists(), f
     m, U, phase, fibre, meta = verify.read_pattern(out)  # readable by the verify stage
     assert abs(verify._pipeline._area_fraction(m, phase) - 0.5) < 0.02
     np.testing.assert_allclose(np.linalg.norm(fibre, axis=1), 1.0, atol=1e-12)
     assert meta["refined"]["before"]["rms_mm"] > 0
+    assert load_bundle(out / "pattern.npz").fields["rotation_deg"].shape == (m.n_nodes,)
     # the checkpoint lets a second call resume (it only re-evaluates the final iterate)
     rc = main(["refine", str(d), "-o", str(out), "--problem", str(toml), "--iterations", "2",
                "--no-steady", "--quiet", "--resume"])

@@ -19,11 +19,11 @@ def register(sub):
         "from reverse-mode autodiff through all of it. MMA runs --iterations iterations with a "
         "checkpoint per iteration (--resume continues). The target comes from the design "
         "directory recorded in the pattern (or --case/--problem). OUT is a pattern directory "
-        "(pattern.npz/.vtu with the refined phase, U, V, fibres and rotation; readable by "
-        "'jaxmorph verify' and 'jaxmorph export') plus refine.json (the printed 0/1 pattern's "
-        "centreline RMS error and bend angle before and after, and after running the refined "
-        "field to a steady state), history.csv, history.png and pattern_unrolled.png "
-        "(before/after).",
+        "(pattern.npz/.vtu with the refined phase, U, V, fibres and rotation_deg, "
+        "pattern_unrolled.png, s5_histogram.png, stats.json; readable by 'jaxmorph verify' and "
+        "'jaxmorph export') plus refine.json (the printed 0/1 pattern's centreline RMS error and "
+        "bend angle before and after, and after running the refined field to a steady state), "
+        "history.csv, history.png and before_after.png (the printed phase before/after).",
         epilog="example: jaxmorph refine out/demo/pattern -o out/demo/refined --iterations 15")
     p.add_argument("pattern", metavar="DIR", help="pattern directory")
     p.add_argument("-o", "--output", required=True, help="output directory (a pattern directory)")

@@ -16,7 +16,7 @@ FIGURES = {  # report section -> file, relative to the run directory
     "Bend angle vs pressure (S8)": "verify/bend_angle.png",
 }
 REFINE_FIGURES = {  # only when the refine stage ran
-    "Refined pattern (before / after, unrolled surface)": "refine/pattern_unrolled.png",
+    "Refined pattern (before / after, unrolled surface)": "refine/before_after.png",
     "Refinement history (centreline RMS error)": "refine/history.png",
 }
 

@@ -31,10 +31,10 @@ import numpy as np
 from .. import linalg, materials, optim, sensitivity, shell
 from ..design import CentrelineTarget, helmholtz_filter, problem_from_dict, target_centreline
 from ..design._problem import DesignProblem, _tube_sections
-from ..io import save_bundle, write_mesh
 from ..mesh import TriMesh, node_normals
-from ..turing import (Diffusion, Kinetics, TuringModel, connectivity, gershgorin_bound,
-                      orientation_statistics, simulate, surface_operator, threshold)
+from ..turing import (Diffusion, Kinetics, RDResult, TuringModel, gershgorin_bound, simulate,
+                      surface_operator, threshold, write_pattern)
+from ..turing._pipeline import pattern_from_state
 from ..turing._operator import _ell_layout
 from ..verify import bend_angle, read_pattern, two_phase
 from ._forward import (PatternForward, check_variables, padded_stiffness, relaxed,
@@ -195,9 +195,11 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     (mm); `steady` also run the refined field to a steady state and report its printed error;
     `resume` continue from `out_dir/refine_checkpoint.npz`.
 
-    **Writes** `pattern.npz` (+ `pattern.vtu`: U, V, phase, refined `fibre`, `rotation_deg`;
-    readable by `jaxmorph verify` and `jaxmorph export`), `pattern_unrolled.png` (before/after),
-    `history.csv`, `history.png`, `refine.json`. **Returns** the summary dict.
+    **Writes** a pattern directory (`turing.write_pattern`: `pattern.npz`/`.vtu` with U, V,
+    phase, the refined `fibre` and `rotation_deg`, `pattern_unrolled.png`, `s5_histogram.png`,
+    `stats.json` with `refined`; readable by `jaxmorph verify` and `jaxmorph export`), plus
+    `before_after.png` (printed phase before/after), `history.csv`, `history.png`,
+    `refine.json`. **Returns** the summary dict.
     """
     t_start = time.perf_counter()
     if int(iterations) != iterations or iterations < 1:
@@ -255,7 +257,6 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
                "improvement_rms": 1.0 - after["rms_mm"] / before["rms_mm"],
                "rotation_deg_max": float(np.degrees(np.max(np.abs(fwd.rotation(z))))),
                "rotation_deg_rms": float(np.degrees(np.sqrt(np.mean(fwd.rotation(z) ** 2))))}
-    U_out, V_out, th_out = x[0], x[1], th
     if steady:
         res = simulate(surface_operator(mesh, fib, model), model.kinetics, x, t_max=5000.0,
                        t_min=0.0, tol=1e-5)
@@ -265,8 +266,8 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
                                    "residual": res.residual}
         say(f"refined field run to steady state (t = {res.t:g}): centreline RMS "
             f"{st_err['rms_mm']:.3f} mm, bend {st_err['bend_deg']:.2f}°")
-    _write(out, mesh, fwd, model, meta, U_out, V_out, th_out, fib, np.asarray(fwd.rotation(z)),
-           phase0, ev.records, summary)
+    _write(out, mesh, model, meta, x, fib, np.asarray(fwd.rotation(z)), phase0, fraction,
+           ev.records, summary)
     summary["seconds"] = round(time.perf_counter() - t_start, 2)
     (out / REFINE_FILE).write_text(json.dumps(summary, indent=2))
     return summary
@@ -281,42 +282,25 @@ def _read_V(pattern_dir, n):
     return b.fields["V"]
 
 
-def _write(out, mesh, fwd, model, meta, U, V, th, fib, rot, phase0, records, summary):
-    from ..turing import model_metadata
-
-    op = fwd.operator(jnp.zeros(mesh.n_nodes))
-    st = orientation_statistics(mesh, surface_operator(mesh, fib, model), U, th.level,
-                                length_unit=model.length_unit)
-    st.pop("angles_deg"), st.pop("lengths_mm")
-    phase = np.asarray(th.phase, np.int32)
-    st.update({"threshold_level": float(th.level), "stiff_area_fraction": float(th.area_fraction),
-               "connectivity": connectivity(op.triangles, phase, op.areas)})
-    new_meta = {**meta, "kind": "pattern", "model": model_metadata(model),
-                "threshold": {"level": float(th.level), "target_fraction": th.target},
-                "s5": _plain(st), "refined": summary}
-    save_bundle(out / "pattern.npz", mesh, {"U": U, "V": V, "phase": phase,
-                                            "stiff_fraction": np.asarray(th.stiff_fraction),
-                                            "fibre": fib, "rotation_deg": np.degrees(rot)},
-                _plain(new_meta))
-    write_mesh(out / "pattern.vtu", mesh, point_data={"U": U, "V": V, "fibre": fib,
-                                                       "rotation_deg": np.degrees(rot)},
-               cell_data={"phase": phase, "phase_before": np.asarray(phase0, np.int32)})
+def _write(out, mesh, model, meta, x, fib, rot, phase0, fraction, records, summary):
+    """The refined pattern directory (`turing.write_pattern`, with the rotation field), the
+    history and the before/after figure. Returns the refined phase."""
+    op = surface_operator(mesh, fib, model)
+    res = RDResult(U=x[0], V=x[1], t=float(summary["t_relax"]),
+                   steps=int(summary["rd_steps_per_evaluation"]), dt=float(summary["rd_dt"]),
+                   scheme="explicit", solver=None, residual=float("nan"), converged=False,
+                   diverged=False)
+    run = pattern_from_state(mesh, fib, op, res, model, fraction)
+    extra = {k: v for k, v in meta.items()
+             if k not in ("kind", "model", "threshold", "time_stepping", "steps", "s5")}
+    write_pattern(out, run, model, {**extra, "refined": summary},
+                  point_fields={"rotation_deg": np.degrees(rot)})
     f = np.array([r[0] for r in records])
     np.savetxt(out / "history.csv", np.column_stack([np.arange(1, len(f) + 1), f,
                                                      np.sqrt(2 * f), [r[1] for r in records]]),
                delimiter=",", header="evaluation,J_smooth_mm2,rms_mm,wall_s", comments="",
                fmt="%.8g")
-    _plots(out, mesh, phase0, phase, f, summary)
-
-
-def _plain(x):
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, (np.generic, np.ndarray)):
-        return x.tolist()
-    return x
+    _plots(out, mesh, phase0, np.asarray(run["thresholded"].phase), f, summary)
 
 
 def _plots(out, mesh, phase0, phase, f, summary):
@@ -352,5 +336,5 @@ def _plots(out, mesh, phase0, phase, f, summary):
         ax.set_title(f"stiff phase (black), {title}", fontsize=9)
         ax.set_aspect("equal")
     fig.tight_layout()
-    fig.savefig(out / "pattern_unrolled.png", dpi=130)
+    fig.savefig(out / "before_after.png", dpi=130)
     plt.close(fig)

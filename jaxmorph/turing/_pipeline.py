@@ -20,7 +20,7 @@ import numpy as np
 from ..io import save_bundle, write_mesh
 from ..mesh import TriMesh, open_cylinder
 from ._design import helical_fibres, read_design, subdivide
-from ._integrate import simulate
+from ._integrate import RDResult, simulate
 from ._model import Diffusion, TuringModel, homogeneous_state, linear_stability
 from ._operator import surface_operator
 from ._pattern import connectivity, element_fraction_above, orientation_statistics, threshold
@@ -89,6 +89,14 @@ def run_pattern(mesh: TriMesh, fibre, model: TuringModel = TuringModel(), *, fra
             f"{Lu / Wu:.0f} (U) and {Lv / Wv:.0f} (V) only stripes exactly along the fibres can "
             f"grow, and the boundaries or the field's curvature can forbid them; lower l_u, l_v "
             f"(e.g. 0.1) or raise t_max")
+    return pattern_from_state(mesh, fibre, op, res, model, fraction)
+
+
+def pattern_from_state(mesh: TriMesh, fibre, op, res: RDResult, model: TuringModel,
+                       fraction=0.5):
+    """Threshold a reaction–diffusion state (`res.U`) and compute its S5 statistics and
+    connectivity: the `run_pattern` dict (`write_pattern` writes it), for any state — the
+    steady one of `run_pattern`, or e.g. a refined one (`jaxmorph.refine`)."""
     th = threshold(res.U, op, fraction)
     st = orientation_statistics(mesh, op, res.U, th.level, length_unit=model.length_unit)
     angles, lengths = st.pop("angles_deg"), st.pop("lengths_mm")
@@ -162,8 +170,9 @@ def _jsonable(x):
     return x
 
 
-def write_pattern(out_dir, run, model: TuringModel, extra_metadata=None):
-    """Write a pattern directory from a `run_pattern` result. Returns the stats dict."""
+def write_pattern(out_dir, run, model: TuringModel, extra_metadata=None, point_fields=None):
+    """Write a pattern directory from a `run_pattern` result (`point_fields`: extra nodal
+    arrays `(N, ...)` for `pattern.npz` and `pattern.vtu`). Returns the stats dict."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     mesh, res, th, st = run["mesh"], run["result"], run["thresholded"], run["stats"]
@@ -173,10 +182,12 @@ def write_pattern(out_dir, run, model: TuringModel, extra_metadata=None):
                       "threshold": {"level": float(th.level), "target_fraction": th.target},
                       "time_stepping": res.summary(), "steps": res.steps, "s5": st,
                       **(extra_metadata or {})})
+    extra = {k: np.asarray(v) for k, v in (point_fields or {}).items()}
     save_bundle(out / "pattern.npz", mesh, {"U": res.U, "V": res.V, "phase": phase,
-                                            "stiff_fraction": sf, "fibre": run["fibre"]}, meta)
+                                            "stiff_fraction": sf, "fibre": run["fibre"],
+                                            **extra}, meta)
     write_mesh(out / "pattern.vtu", mesh, point_data={"U": res.U, "V": res.V,
-                                                       "fibre": run["fibre"]},
+                                                       "fibre": run["fibre"], **extra},
                cell_data={"phase": phase, "stiff_fraction": sf})
     _plot_unrolled(out / "pattern_unrolled.png", mesh, phase,
                    f"stiff phase (black), {100 * th.target:.0f}% area, period "
