@@ -136,6 +136,8 @@ def test_refine_bad_input(pattern_dir, tmp_path, capsys):
         refine.refine_pattern(d, tmp_path / "o", problem=problem, iterations=0)
     with pytest.raises(ValueError, match="max_angle_deg"):
         refine.refine_pattern(d, tmp_path / "o", problem=problem, max_angle_deg=120)
+    with pytest.raises(ValueError, match="method"):
+        refine.refine_pattern(d, tmp_path / "o", problem=problem, method="adam")
     ring = design.builtin_problem("ring-saddle", quick=True)
     m, *_ = verify.read_pattern(d)
     with pytest.raises(ValueError, match="centreline"):

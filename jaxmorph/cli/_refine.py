@@ -35,6 +35,8 @@ def register(sub):
     p.add_argument("--iterations", type=int, default=15, help="MMA iterations (default 15)")
     p.add_argument("--max-angle", type=float, default=45.0,
                    help="bound on the fibre rotation, degrees (default 45)")
+    p.add_argument("--method", choices=("mma", "gcmma"), default="mma",
+                   help="optimiser (default mma; gcmma: monotone, more evaluations per iteration)")
     p.add_argument("--move", type=float, default=0.1,
                    help="MMA move limit, fraction of the bound range (default 0.1)")
     p.add_argument("--t-relax", type=float, default=500.0,
@@ -66,7 +68,7 @@ def run(args):
     s = refine.refine_pattern(args.pattern, args.output, problem=problem,
                               pressure_kpa=args.pressure, thickness=args.thickness,
                               ratio=args.ratio, iterations=args.iterations,
-                              max_angle_deg=args.max_angle, move=args.move,
+                              max_angle_deg=args.max_angle, move=args.move, method=args.method,
                               t_relax=args.t_relax, filter_radius=args.filter_radius,
                               steady=not args.no_steady, resume=args.resume,
                               progress=None if args.quiet else sys.stderr)

@@ -47,6 +47,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "iterations": (int, 0, "n>=0"),
         "max_angle_deg": ((int, float), 45.0, "positive"),
         "move": ((int, float), 0.1, "positive"),
+        "method": (str, "mma", ("mma", "gcmma")),
         "t_relax": ((int, float), 500.0, "positive"),
         "filter_radius": ((int, float), 2.0, "nonnegative"),
         "steady": (bool, True, None),

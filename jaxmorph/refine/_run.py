@@ -184,7 +184,7 @@ class _Evaluations:
 def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None,
                    pressure_kpa=2.0, thickness=1.0, ratio=None, iterations=15,
                    max_angle_deg=45.0, move=0.1, t_relax=500.0, filter_radius=2.0, steady=True,
-                   resume=False, progress=sys.stderr) -> dict:
+                   method="mma", resume=False, progress=sys.stderr) -> dict:
     """Refine a pattern directory; write the refined pattern directory `out_dir`.
 
     **Arguments:** `pattern_dir` (from `jaxmorph pattern`); `problem` the design problem
@@ -193,6 +193,7 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     MMA iterations; `max_angle_deg` bound on |δ|; `move` MMA move limit (fraction of the
     bound range); `t_relax` model time of reaction–diffusion per evaluation; `filter_radius`
     (mm); `steady` also run the refined field to a steady state and report its printed error;
+    `method` `"mma"` or `"gcmma"` (conservative inner loop: monotone, more evaluations);
     `resume` continue from `out_dir/refine_checkpoint.npz`.
 
     **Writes** a pattern directory (`turing.write_pattern`: `pattern.npz`/`.vtu` with U, V,
@@ -208,6 +209,8 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
         raise ValueError(f"max_angle_deg must lie in (0, 90], got {max_angle_deg!r}")
     if not 0 < move <= 1:
         raise ValueError(f"move must lie in (0, 1], got {move!r}")
+    if method not in ("mma", "gcmma"):
+        raise ValueError(f"method must be 'mma' or 'gcmma', got {method!r}")
     mesh, U, phase0, fibre, meta = read_pattern(pattern_dir)
     V = np.asarray(_read_V(pattern_dir, mesh.n_nodes))
     problem = problem_of_pattern(meta) if problem is None else problem
@@ -233,7 +236,7 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     ev = _Evaluations(fwd, progress)
     lim = np.radians(max_angle_deg)
     sol = optim.minimize(ev.objective, jnp.zeros(mesh.n_nodes), -lim, lim, jac=True,
-                         method="mma", max_iter=int(iterations), loop="host",
+                         method=method, max_iter=int(iterations), loop="host",
                          checkpoint=out / CHECKPOINT, checkpoint_every=1, resume=resume,
                          options={"move": float(move)})
     z = check_variables(fwd, ev.best[1] if ev.best is not None else np.asarray(sol.x))
@@ -247,7 +250,8 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     summary = {"pattern": str(pattern_dir), "case": problem.name, "nodes": mesh.n_nodes,
                "triangles": mesh.n_elements, "pressure_kPa": float(pressure_kpa),
                "thickness_mm": float(thickness), "modulus_ratio": float(stiff.C10 / soft.C10),
-               "iterations": int(sol.iterations), "evaluations": len(ev.records),
+               "method": method, "iterations": int(sol.iterations),
+               "evaluations": len(ev.records),
                "max_angle_deg": float(max_angle_deg), "move": float(move),
                "t_relax": float(t_relax), "rd_steps_per_evaluation": fwd.n_steps,
                "rd_dt": float(fwd.dt), "filter_radius_mm": float(filter_radius),
