@@ -174,3 +174,12 @@ def test_study_panel_d_breaks_the_stiff_phase_with_equal_anisotropy(tmp_path):
     assert (tmp_path / "study.png").stat().st_size > 0
     with pytest.raises(ValueError, match="panels"):
         T.study(tmp_path / "x", quick=True, panels=("e_unknown",))
+
+
+def test_model_from_metadata_inverts_model_metadata():
+    m = T.TuringModel(kinetics=T.Kinetics(b_u=-0.1), diffusion=T.Diffusion(l_u=0.05, l_v=0.2,
+                      w=0.07, reading="literal"), length_unit=7.5)
+    back = T.model_from_metadata({"model": T.model_metadata(m)})
+    assert T.model_metadata(back) == T.model_metadata(m)
+    with pytest.raises(ValueError, match="Turing model"):
+        T.model_from_metadata({"kind": "pattern"})

@@ -16,14 +16,14 @@ minimised with MMA:
   target error before and after (`printed_error`), written as a new pattern directory that
   `jaxmorph verify` and `jaxmorph export` read.
 - `target_objective(problem, mesh)`: the design's centreline target on the pattern mesh;
-  `problem_of_pattern(meta)`, `model_from_metadata(meta)`.
+  `problem_of_pattern(meta)` (the Turing model of a pattern: `turing.model_from_metadata`).
 """
 
 from ._forward import PatternForward, loss, value_and_grad
-from ._run import (build_forward, model_from_metadata, printed_error, problem_of_pattern,
-                   refine_pattern, target_objective)
+from ._run import (build_forward, printed_error, problem_of_pattern, refine_pattern,
+                   target_objective)
 from ._smooth import area_level, mixed_law, smooth_phase
 
-__all__ = ["PatternForward", "loss", "value_and_grad", "build_forward", "model_from_metadata",
+__all__ = ["PatternForward", "loss", "value_and_grad", "build_forward",
            "printed_error", "problem_of_pattern", "refine_pattern", "target_objective",
            "area_level", "mixed_law", "smooth_phase"]

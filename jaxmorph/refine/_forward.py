@@ -30,7 +30,6 @@ from typing import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .. import sensitivity
 from ..materials import NeoHookean
@@ -140,13 +139,3 @@ def _value_and_grad(fwd: PatternForward, z, guess):
 value_and_grad = eqx.filter_jit(_value_and_grad)
 loss = eqx.filter_jit(lambda fwd, z, guess=None: fwd.loss(z, guess))
 relaxed = eqx.filter_jit(lambda fwd, z: fwd.relax(z))
-
-
-def check_variables(fwd: PatternForward, z):
-    z = np.asarray(z, float)
-    if z.shape != (fwd.n_nodes,):
-        raise ValueError(f"design variables must have shape ({fwd.n_nodes},) (one rotation per "
-                         f"node, rad), got {z.shape}")
-    if not np.all(np.isfinite(z)):
-        raise ValueError("design variables must be finite")
-    return jnp.asarray(z)

@@ -32,32 +32,16 @@ from .. import linalg, materials, optim, sensitivity, shell
 from ..design import CentrelineTarget, helmholtz_filter, problem_from_dict, target_centreline
 from ..design._problem import DesignProblem, _tube_sections
 from ..mesh import TriMesh, node_normals
-from ..turing import (Diffusion, Kinetics, RDResult, TuringModel, gershgorin_bound, simulate,
-                      surface_operator, threshold, write_pattern)
+from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metadata, reaction,
+                      simulate, surface_operator, threshold, write_pattern)
 from ..turing._pipeline import pattern_from_state
 from ..turing._operator import _ell_layout
 from ..verify import bend_angle, read_pattern, two_phase
-from ._forward import (PatternForward, check_variables, padded_stiffness, relaxed,
-                       value_and_grad)
+from ..verify._pipeline import _bcs, _tip_ring
+from ._forward import PatternForward, padded_stiffness, relaxed, value_and_grad
 
 REFINE_FILE = "refine.json"
 CHECKPOINT = "refine_checkpoint.npz"
-
-
-def model_from_metadata(meta: dict) -> TuringModel:
-    """The `TuringModel` recorded in a pattern directory's metadata (`turing.model_metadata`)."""
-    try:
-        m = meta["model"]
-        k, d = m["kinetics"], m["diffusion"]
-        return TuringModel(
-            kinetics=Kinetics(**{f: float(k[f]) for f in ("a_u", "b_u", "c_u", "d_u", "a_v", "b_v",
-                                                          "c_v", "d_v", "F_max", "G_max")}),
-            diffusion=Diffusion(l_u=float(d["l_u"]), l_v=float(d["l_v"]), w_u2=float(d["w_u2"]),
-                                w_v2=float(d["w_v2"]), w=float(d["w"]), reading=d["reading"]),
-            length_unit=float(m["length_unit_mm"]))
-    except (KeyError, TypeError) as e:
-        raise ValueError(f"pattern metadata lacks the Turing model ({e}); was the directory "
-                         "written by 'jaxmorph pattern'?") from None
 
 
 def target_objective(problem: DesignProblem, mesh: TriMesh) -> CentrelineTarget:
@@ -124,7 +108,7 @@ def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
                            op.nbr.shape)
     bound = float(np.max(gershgorin_bound(eqx.tree_at(lambda o: o.stiff, op, iso))))
     dt = 0.9 * 2.0 / (bound + max(float(k.d_u), float(k.d_v)))
-    smodel = shell.ShellModel.build(mesh, [shell.clamped("clamped")])
+    smodel = shell.ShellModel.build(mesh, _bcs(mesh))
     params = smodel.init_params(two_phase(np.zeros(mesh.n_elements, int), stiff, soft),
                                 thickness=thickness, pressure=pressure)
     solver = linalg.make_solver(smodel.pattern) if solver is None else solver
@@ -225,7 +209,7 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     fwd = build_forward(mesh, U, V, fibre, model, objective, pressure=pressure_kpa * 1e-3,
                         thickness=thickness, stiff=stiff, soft=soft, t_relax=t_relax,
                         filter_radius=filter_radius, fraction=fraction)
-    tip = mesh.node_sets["tip_ring"]
+    tip = _tip_ring(mesh)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     say = (lambda s: print(f"[refine] {s}", file=progress, flush=True)) if progress else (lambda s: None)
@@ -239,12 +223,16 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
                          method=method, max_iter=int(iterations), loop="host",
                          checkpoint=out / CHECKPOINT, checkpoint_every=1, resume=resume,
                          options={"move": float(move)})
-    z = check_variables(fwd, ev.best[1] if ev.best is not None else np.asarray(sol.x))
-    x = np.asarray(relaxed(fwd, z))
-    op = fwd.operator(z)
+    z = jnp.asarray(ev.best[1] if ev.best is not None else sol.x)  # MMA is not monotone
+    x = relaxed(fwd, z)
     fib = np.asarray(fwd.fibres(z))
-    th = threshold(x[0], op, fraction)
-    after, _ = printed_error(fwd, np.asarray(th.phase), tip)
+    op = surface_operator(mesh, fib, model)  # the refined field's operator, as the pattern stage
+    rate = op.diffusion_rate(x) + jnp.stack(reaction(model.kinetics, x[0], x[1]))
+    res = RDResult(U=np.asarray(x[0]), V=np.asarray(x[1]), t=float(t_relax),
+                   steps=fwd.n_steps, dt=float(fwd.dt), scheme="explicit", solver=None,
+                   residual=float(jnp.max(jnp.abs(rate))), converged=False, diverged=False)
+    run = pattern_from_state(mesh, fib, op, res, model, fraction)
+    after, _ = printed_error(fwd, np.asarray(run["thresholded"].phase), tip)
     say(f"printed pattern after:  J {after['J']:.4f}, centreline RMS {after['rms_mm']:.3f} mm, "
         f"bend {after['bend_deg']:.2f}°")
     summary = {"pattern": str(pattern_dir), "case": problem.name, "nodes": mesh.n_nodes,
@@ -262,16 +250,15 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
                "rotation_deg_max": float(np.degrees(np.max(np.abs(fwd.rotation(z))))),
                "rotation_deg_rms": float(np.degrees(np.sqrt(np.mean(fwd.rotation(z) ** 2))))}
     if steady:
-        res = simulate(surface_operator(mesh, fib, model), model.kinetics, x, t_max=5000.0,
-                       t_min=0.0, tol=1e-5)
-        th_s = threshold(res.U, surface_operator(mesh, fib, model), fraction)
+        steady_res = simulate(op, model.kinetics, x, t_max=5000.0, t_min=0.0, tol=1e-5)
+        th_s = threshold(steady_res.U, op, fraction)
         st_err, _ = printed_error(fwd, np.asarray(th_s.phase), tip)
-        summary["after_steady"] = {**st_err, "t": res.t, "converged": res.converged,
-                                   "residual": res.residual}
-        say(f"refined field run to steady state (t = {res.t:g}): centreline RMS "
+        summary["after_steady"] = {**st_err, "t": steady_res.t,
+                                   "converged": steady_res.converged,
+                                   "residual": steady_res.residual}
+        say(f"refined field run to steady state (t = {steady_res.t:g}): centreline RMS "
             f"{st_err['rms_mm']:.3f} mm, bend {st_err['bend_deg']:.2f}°")
-    _write(out, mesh, model, meta, x, fib, np.asarray(fwd.rotation(z)), phase0, fraction,
-           ev.records, summary)
+    _write(out, run, model, meta, np.asarray(fwd.rotation(z)), phase0, ev.records, summary)
     summary["seconds"] = round(time.perf_counter() - t_start, 2)
     (out / REFINE_FILE).write_text(json.dumps(summary, indent=2))
     return summary
@@ -286,15 +273,9 @@ def _read_V(pattern_dir, n):
     return b.fields["V"]
 
 
-def _write(out, mesh, model, meta, x, fib, rot, phase0, fraction, records, summary):
-    """The refined pattern directory (`turing.write_pattern`, with the rotation field), the
-    history and the before/after figure. Returns the refined phase."""
-    op = surface_operator(mesh, fib, model)
-    res = RDResult(U=x[0], V=x[1], t=float(summary["t_relax"]),
-                   steps=int(summary["rd_steps_per_evaluation"]), dt=float(summary["rd_dt"]),
-                   scheme="explicit", solver=None, residual=float("nan"), converged=False,
-                   diverged=False)
-    run = pattern_from_state(mesh, fib, op, res, model, fraction)
+def _write(out, run, model, meta, rot, phase0, records, summary):
+    """The refined pattern directory (`turing.write_pattern` of the `pattern_from_state` dict
+    `run`, with the rotation field), the history and the before/after figure."""
     extra = {k: v for k, v in meta.items()
              if k not in ("kind", "model", "threshold", "time_stepping", "steps", "s5")}
     write_pattern(out, run, model, {**extra, "refined": summary},
@@ -304,7 +285,7 @@ def _write(out, mesh, model, meta, x, fib, rot, phase0, fraction, records, summa
                                                      np.sqrt(2 * f), [r[1] for r in records]]),
                delimiter=",", header="evaluation,J_smooth_mm2,rms_mm,wall_s", comments="",
                fmt="%.8g")
-    _plots(out, mesh, phase0, np.asarray(run["thresholded"].phase), f, summary)
+    _plots(out, run["mesh"], phase0, np.asarray(run["thresholded"].phase), f, summary)
 
 
 def _plots(out, mesh, phase0, phase, f, summary):

@@ -23,7 +23,8 @@ stiff fraction and phase hitting the target area), `isolines`, `segment_angles`,
 **Files and studies** (`_design`, `_pipeline`): `helical_fibres`, `write_design`,
 `read_design`, `subdivide`; `run_pattern`, `write_pattern`, `make_pattern` (design directory
 -> pattern directory), `study_cases`, `study` (Figure S2), `panel_measures` (its per-panel
-numbers: homogeneous state, period, alignment, connectivity incl. spanning share), `model_metadata`,
+numbers: homogeneous state, period, alignment, connectivity incl. spanning share),
+`model_metadata` and its inverse `model_from_metadata`,
 `expected_period`.
 """
 
@@ -70,6 +71,7 @@ from ._pipeline import (
     STUDY_BASE,
     expected_period,
     make_pattern,
+    model_from_metadata,
     model_metadata,
     panel_measures,
     run_pattern,
@@ -87,6 +89,7 @@ __all__ = [
     "grid_operator", "max_eigenvalue", "periodic_grid", "surface_operator",
     "to_dense_stiffness", "Thresholded", "alignment_score", "connectivity", "element_fibres",
     "element_fraction_above", "isolines", "orientation_statistics", "segment_angles",
-    "threshold", "IMEX_DT", "STUDY_BASE", "expected_period", "make_pattern", "model_metadata",
+    "threshold", "IMEX_DT", "STUDY_BASE", "expected_period", "make_pattern",
+    "model_from_metadata", "model_metadata",
     "panel_measures", "run_pattern", "study", "study_cases", "write_pattern",
 ]

@@ -21,7 +21,7 @@ from ..io import save_bundle, write_mesh
 from ..mesh import TriMesh, open_cylinder
 from ._design import helical_fibres, read_design, subdivide
 from ._integrate import RDResult, simulate
-from ._model import Diffusion, TuringModel, homogeneous_state, linear_stability
+from ._model import Diffusion, Kinetics, TuringModel, homogeneous_state, linear_stability
 from ._operator import surface_operator
 from ._pattern import connectivity, element_fraction_above, orientation_statistics, threshold
 
@@ -41,6 +41,23 @@ def model_metadata(model: TuringModel):
         "eq12_note": ("lateral: L = l^2, W = (w_s w)^2 (w = magnitude of lateral diffusion); "
                       "literal: L = l^2 W as printed (isotropic for l = 1)"),
     }
+
+
+def model_from_metadata(meta: dict) -> TuringModel:
+    """The `TuringModel` recorded by `model_metadata` (e.g. a pattern directory's
+    `metadata["model"]` is `model_metadata(model)`; `meta` is the whole metadata dict)."""
+    try:
+        m = meta["model"]
+        k, d = m["kinetics"], m["diffusion"]
+        return TuringModel(
+            kinetics=Kinetics(**{f: float(k[f]) for f in ("a_u", "b_u", "c_u", "d_u", "a_v", "b_v",
+                                                          "c_v", "d_v", "F_max", "G_max")}),
+            diffusion=Diffusion(l_u=float(d["l_u"]), l_v=float(d["l_v"]), w_u2=float(d["w_u2"]),
+                                w_v2=float(d["w_v2"]), w=float(d["w"]), reading=d["reading"]),
+            length_unit=float(m["length_unit_mm"]))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"pattern metadata lacks the Turing model ({e}); was the directory "
+                         "written by 'jaxmorph pattern'?") from None
 
 
 def expected_period(model: TuringModel):
