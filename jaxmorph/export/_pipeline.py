@@ -8,8 +8,7 @@ import numpy as np
 
 from ..io import load_bundle
 from ._formats import write_3mf, write_stl
-from ._layers import (LAYER_MANIFEST, _axis, _pixel_pair, _positive, _resolution, check_grey,
-                      layer_grid, write_layers)
+from ._layers import LAYER_MANIFEST, check_grey, layer_grid, write_layers
 from ._solid import material_bodies, thicken
 
 PATTERN_FILE = "pattern.npz"
@@ -72,18 +71,14 @@ def export_pattern(pattern, out_dir, thickness=1.0, formats=FORMATS, scale=1.0, 
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be finite and > 0, got {scale!r}")
     layers = bool(layers or layers_zip)
-    if layers:  # check before anything is written
-        _positive("layer_height", layer_height)
-        _pixel_pair(pixel)
-        _axis(axis)
-        _resolution(resolution)
+    if layers:
         check_grey(grey_soft, grey_stiff)
     mesh, phase, meta = read_pattern(pattern)
     X = np.asarray(mesh.points, float) * scale
     T = np.asarray(mesh.triangles, np.int64)
     bodies = material_bodies(X, T, phase, thickness, MATERIAL_NAMES)
     whole = thicken(X, T, thickness)
-    if layers:  # the printer frame must fit the part: also checked before writing
+    if layers:  # the grid's arguments, and that the printer frame fits: before writing
         layer_grid(bodies, layer_height, pixel, axis, resolution)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
