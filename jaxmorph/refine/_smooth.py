@@ -2,7 +2,8 @@
 
 - `area_level`: the level `c` at which the P1 super-level set `{U > c}` covers a target area
   fraction (the same level as `turing.threshold`), with its exact implicit derivative w.r.t.
-  `U`: bisection on stopped-gradient values, then one Newton step taken *with* derivatives,
+  `U`: `turing.threshold`'s bisection on stopped-gradient values, then one Newton step taken
+  *with* derivatives,
   `c = c* − (f(c*) − target) / f'(c*)` (at `f(c*) = target` this carries
   `dc/dU = −(∂f/∂U)/(∂f/∂c)` — the bisection loop is never differentiated).
 - `smooth_phase`: the per-element stiff fraction `φ_e ∈ [0, 1]` = the exact area share of
@@ -19,30 +20,18 @@ import jax.numpy as jnp
 
 from ..materials import SOFT, STIFF, NeoHookean
 from ..turing import element_fraction_above
+from ..turing._pattern import _level_for_fraction
 from ..verify import NeoHookeanShell
 
 
-def _fraction(Ue, areas, c):
-    return jnp.sum(areas * element_fraction_above(Ue, c)) / jnp.sum(areas)
-
-
-def area_level(Ue, areas, fraction=0.5, iters=100):
+def area_level(Ue, areas, fraction=0.5):
     """Level `c` (scalar) with `area{U > c} = fraction · area`, differentiable w.r.t. `Ue`.
 
     **Arguments:** `Ue` `(M, 3)` corner values of U per triangle; `areas` `(M,)`; `fraction`
-    in (0, 1); `iters` bisection steps (100: the bracket shrinks below round-off).
+    in (0, 1). The level itself is `turing.threshold`'s bisection (on stopped gradients).
     """
-    Us = jax.lax.stop_gradient(Ue)
-
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        above = _fraction(Us, areas, mid) > fraction  # the fraction decreases with the level
-        return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, iters, body, (jnp.min(Us), jnp.max(Us)))
-    c = jax.lax.stop_gradient(0.5 * (lo + hi))
-    f = lambda level: _fraction(Ue, areas, level)  # noqa: E731
+    c = jax.lax.stop_gradient(_level_for_fraction(jax.lax.stop_gradient(Ue), areas, fraction)[0])
+    f = lambda level: jnp.sum(areas * element_fraction_above(Ue, level)) / jnp.sum(areas)  # noqa: E731
     return c - (f(c) - fraction) / jax.grad(f)(c)
 
 
