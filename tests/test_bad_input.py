@@ -187,10 +187,10 @@ BAD_INPUTS = {
         lambda t, b: (["design", "s-shape", "-c", str(b[0]), "-o", str(_copy(b, t)[1]),
                        "--resume"], {}),
         "belongs to a different problem; differing fields: description"),
-    "`--resume --pressure 50` on a 40 kPa checkpoint": (
+    "`--resume --pressure 50` on a 60 kPa checkpoint": (
         lambda t, b: (["design", "c-shape", "-c", str(b[0]), "-o", str(_copy(b, t)[1]),
                        "--resume", "--pressure", "50"], {}),
-        "differing fields: load.pressure_kpa: checkpoint 40.0, now 50.0"),
+        "differing fields: load.pressure_kpa: checkpoint 60.0, now 50.0"),
     "`--resume` on a checkpoint without a problem signature": (
         lambda t, b: (_resume_with_metadata(b, t, _drop_signature), {}),
         "records no problem signature"),
@@ -426,7 +426,8 @@ def test_check_output_dir(tmp_path):
 def test_size_guards_refuse_without_building():
     t0 = time.perf_counter()
     big = design.builtin_problem("c-shape", overrides={"geometry": {"n_circ": 1_000_000}})
-    with pytest.raises(ValueError, match=r"problem too large: .*about 1\.75e\+12 nodes"):
+    # the c-shape case's tube (80 × 5 mm): 1e6 × 2.55e6 wall nodes + two caps of 1.6e5 rings
+    with pytest.raises(ValueError, match=r"problem too large: .*about 2\.71e\+12 nodes"):
         big.build()
     thin = design.builtin_problem("c-shape", overrides={"geometry": {"length": 1e7,
                                                                       "radius": 0.001}})

@@ -16,7 +16,10 @@ from jaxmorph import design, mesh, shell
 from jaxmorph.cli import main as cli_main
 from jaxmorph.testing import check_gradient
 
+# the tiny tube at the load case its thresholds were measured at (40 kPa, tip weight 1; the
+# c-shape case itself now designs at 60 kPa with tip weight 10 on a slender tube)
 TINY_TUBE = {"geometry": {"length": 24.0, "radius": 4.0, "n_circ": 6},
+             "load": {"pressure_kpa": 40.0}, "objective": {"weight_tangent": 1.0},
              "newton": {"n_steps": 3}}
 TINY_RING = {"geometry": {"major_radius": 16.0, "minor_radius": 4.0, "n_major": 12, "n_minor": 6},
              "newton": {"n_steps": 3}}

@@ -28,7 +28,9 @@ def test_cheap_check_saves_one_factorisation_per_increment_and_changes_nothing_e
     (off, f_off, s_off), (on, f_on, s_on) = runs[False], runs[True]
     n_inc = len(on.history)
     assert on.iterations == off.iterations and n_inc == 5
-    # every increment's last iterate was accepted by the check: no tangent there
+    # every increment's last iterate was accepted by the check: no tangent there, and the
+    # records say how many checks each increment tried
+    assert all(a.checks >= 1 for a in on.history) and all(b.checks == 0 for b in off.history)
     assert f_off - f_on == n_inc, (f_off, f_on)
     assert f_off == sum(off.iterations) + n_inc
     # one solve per linearisation plus one per check

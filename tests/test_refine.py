@@ -21,7 +21,7 @@ MODEL = T.TuringModel(diffusion=T.Diffusion(l_u=0.1, l_v=0.1, w=0.1))  # period 
 def pattern_dir(tmp_path_factory):
     """A steady pattern (converged, |dx/dt| < 1e-5) on the quick C-shape tube refined once
     (354 nodes, ≈ 2 mm edges), fibres along the axis: six axial stiff stripes."""
-    problem = design.builtin_problem("c-shape", quick=True)
+    problem = design.builtin_problem("c-shape", quick=True, overrides={"geometry": {"length": 40.0}})
     m0 = problem.build().mesh
     m, _ = T.subdivide(m0, T.helical_fibres(m0, 0.0))
     f = np.asarray(T.helical_fibres(m, 0.0))

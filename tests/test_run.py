@@ -38,7 +38,7 @@ def test_config_defaults_quick_and_errors(tmp_path):
     assert c.pattern["l"] == 0.1 and c.pattern["refine"] == 0 and c.verify["steps"] == 8
     q = pipeline.config_from_dict("c-shape", quick=True)
     assert q.pattern["refine"] == 2 and q.pattern["l"] == 0.05 and q.verify["steps"] == 4
-    assert q.problem.optimiser["max_iter"] == 6  # the design stage's own quick settings
+    assert q.problem.optimiser["max_iter"] == 60  # the design stage's own quick settings (QUICK_CASE)
     # values given in the config win over --quick
     q2 = pipeline.config_from_dict("c-shape", {"verify": {"steps": 3}}, quick=True)
     assert q2.verify["steps"] == 3
@@ -157,7 +157,10 @@ def test_resume_skips_finished_and_reruns_changed(run_dir, capsys):
     vs = json.loads((out / "verify" / "summary.json").read_text())
     assert "design_final_bend_angle_deg" not in vs
     # the rerun stage directory holds this config's outputs only (no stale shapes)
-    assert sorted(f.name for f in (out / "verify").glob("*.vtu")) == ["shape_0000.vtu"]
+    # (and the print at the design's bend angle, `matched.vtu`: the tiny print never bends as
+    # far in one step, so its closest state is compared and the summary says so)
+    assert sorted(f.name for f in (out / "verify").glob("*.vtu")) == ["matched.vtu", "shape_0000.vtu"]
+    assert vs["matched"]["reached"] in (True, False) and vs["matched"]["rms_mm"] >= 0
     assert (out / "design" / "summary.json").stat().st_mtime_ns == before["design"]
     # and the stage marks now hold the new verify hash
     h = pipeline.load_config("c-shape", cfg2).stage_hashes()

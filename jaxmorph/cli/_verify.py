@@ -29,6 +29,11 @@ def register(sub):
                    help="volume control stops at this cavity volume ratio V/V0 (default 3)")
     p.add_argument("--no-design", action="store_true",
                    help="skip the orientation-design comparison")
+    p.add_argument("--design", default=None, metavar="DESIGN_DIR",
+                   help="design directory to match (default: the one the pattern was made from)")
+    p.add_argument("--no-match", action="store_true",
+                   help="skip the comparison with the design's own shape at the matched load "
+                        "(the print's load of equal S8 bend angle; matched.vtu, summary 'matched')")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
@@ -44,6 +49,7 @@ def run(args):
                                     steps=args.steps, thickness=args.thickness, refine=args.refine,
                                     ratio=args.ratio, control=args.control,
                                     max_volume_ratio=args.max_volume,
-                                    compare_design=not args.no_design, progress=prog)
+                                    compare_design=not args.no_design, progress=prog,
+                                    design_dir=args.design, match=not args.no_match)
     print(json.dumps(summary, indent=2))
     return 0

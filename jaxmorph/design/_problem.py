@@ -7,7 +7,7 @@ one of `BUILTIN_CASES`, and `problem_from_dict` validates any dict: an unknown k
 or an out-of-range value raises `ValueError` naming the field (`objective.angle_deg`, ...).
 
 Defaults (model.md §7 leaves them open; chosen here, documented in README.md): a tube of
-length 80 mm, radius 8 mm, wall 0.4 mm, flat end caps, the base cap clamped, inflated to 40 kPa
+length 80 mm, radius 8 mm (the c-shape case: 5 mm at 60 kPa, see `BUILTIN_CASES`), wall 0.4 mm, flat end caps, the base cap clamped, inflated to 40 kPa
 (the 2024 tests used 27–62 kPa); a torus of radii 40 / 8 mm for the ring. With the seed's
 composite (Ef = 122, Em = 0.7 MPa, Vf = 0.5, ν = 0.49) the bend of a tube scales as
 `p L / (t E2)` (axial strain of the soft side over the tube diameter, times the length): these
@@ -169,20 +169,6 @@ def check_field(field, value, types, check):
     ok, text = _RULES[check]
     if not ok(float(value)):
         raise ValueError(f"{field}: must be {text}, got {value!r}")
-    return value
-    if isinstance(check, tuple):
-        if value not in check:
-            raise ValueError(f"{field}: {value!r} is not one of {', '.join(map(repr, check))}")
-        return value
-    v = float(value)
-    ok = {"positive": np.isfinite(v) and v > 0, "nonnegative": np.isfinite(v) and v >= 0,
-          "finite": np.isfinite(v), "fraction": 0 < v <= 1, "poisson": -1 < v < 0.5,
-          "n>=6": v >= 6, "n>=1": v >= 1, "n>=0": v >= 0}[check]
-    if not ok:
-        allowed = {"positive": "> 0", "nonnegative": ">= 0", "finite": "finite",
-                   "fraction": "in (0, 1]", "poisson": "in (-1, 0.5)", "n>=6": ">= 6",
-                   "n>=1": ">= 1", "n>=0": ">= 0"}[check]
-        raise ValueError(f"{field}: must be {allowed}, got {value!r}")
     return value
 
 
@@ -364,7 +350,15 @@ def load_problem(path, base: str | None = None) -> DesignProblem:
 
 BUILTIN_CASES: dict[str, dict] = {
     "c-shape": {"name": "c-shape", "description": "tube bending into a C in the xz plane (seed S5)",
-                "objective": {"kind": "centreline", "curve": "arc", "angle_deg": 60.0}},
+                # the load case from the physics (benchmarks/README.md, "reachable bend"): a
+                # two-sided layout bends a tube by about p L / (t E2) until the hoop stress
+                # p r / t reaches the tube's pressure maximum (≈ 1.3 MPa), so the reachable bend
+                # grows with the slenderness L / r: 34° for 80 / 8 mm at 40 kPa, ≈ 50° for
+                # 80 / 5 mm at 60 kPa. The tip term weighs 10×: at weight 1 (length scale r)
+                # a 20° tip error costs less than 1.5 mm of tip position.
+                "geometry": {"length": 80.0, "radius": 5.0}, "load": {"pressure_kpa": 60.0},
+                "objective": {"kind": "centreline", "curve": "arc", "angle_deg": 60.0,
+                              "weight_tangent": 10.0}},
     "s-shape": {"name": "s-shape", "description": "tube bending into an S: two opposite arcs",
                 "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0}},
     "c-shape-3d": {"name": "c-shape-3d",
@@ -377,9 +371,12 @@ BUILTIN_CASES: dict[str, dict] = {
 }
 
 # --quick: coarse meshes, few iterations (< 3 min on 2 cores); the tests use the same sizes.
+# Geometry a case names itself wins over these; `QUICK_CASE` then overrides per case.
 QUICK = {"geometry": {"length": 40.0, "radius": 5.0, "n_circ": 8, "n_major": 16, "n_minor": 6,
                       "minor_radius": 5.0, "major_radius": 25.0},
          "optimiser": {"max_iter": 6}, "newton": {"n_steps": 3}}
+# the demo's case runs until MMA settles (≈ 0.8 s per iteration on 170 nodes)
+QUICK_CASE = {"c-shape": {"optimiser": {"max_iter": 60}, "newton": {"n_steps": 4}}}
 
 
 def builtin_problem(name: str, quick: bool = False, overrides: dict | None = None) -> DesignProblem:
@@ -393,6 +390,8 @@ def builtin_problem(name: str, quick: bool = False, overrides: dict | None = Non
             base.setdefault(sec, {})
             for k, v in vals.items():
                 base[sec].setdefault(k, v) if sec == "geometry" else base[sec].update({k: v})
+        for sec, vals in QUICK_CASE.get(name, {}).items():
+            base.setdefault(sec, {}).update(vals)
     return problem_from_dict(overrides or {}, base)
 
 

@@ -149,8 +149,7 @@ class Newton(eqx.Module):
             c = problem.check(base, t, state.u, state.factorisation)
             rn, e = c.residual, jnp.abs(c.energy)
             f = jnp.maximum(state.f_scale, c.scale)
-            ok = ((rn <= self.atol) | ((rn <= self.rtol * f) & (e <= self.etol * state.e_scale))
-                  | (rn <= self.floor_factor * state.floor))
+            ok = self._converged(rn, e, f, state.e_scale, state.floor)
             return ok & c.satisfied & jnp.isfinite(rn) & jnp.isfinite(e), rn, e, f
 
         def skip(_):
@@ -171,6 +170,13 @@ class Newton(eqx.Module):
 
         return jax.lax.cond(ok, accept, lambda _: self._linearised(problem, base, t, state), None)
 
+    def _converged(self, rn, e, f, E, floor):
+        """Tests (a)–(c) of the module notes: residual norm `rn`, energy norm `e`, references
+        `F = f`, `E`, round-off `floor`. (The stall test (d) needs the previous residual of a
+        full linearisation, so only `_linearised` adds it.)"""
+        return ((rn <= self.atol) | ((rn <= self.rtol * f) & (e <= self.etol * E))
+                | (rn <= self.floor_factor * floor))
+
     def _linearised(self, problem, base, t, state):
         lin = problem.linearise(base, t, state.u)
         k = state.iteration
@@ -181,9 +187,7 @@ class Newton(eqx.Module):
         f = jnp.where(count, jnp.maximum(f, rn), f)
         E = jnp.where(count, jnp.maximum(state.e_scale, e), state.e_scale)
         stalled = ~first & (rn > 0.5 * state.residual)
-        ok = ((rn <= self.atol)
-              | ((rn <= self.rtol * f) & (e <= self.etol * E))
-              | (rn <= self.floor_factor * floor)
+        ok = (self._converged(rn, e, f, E, floor)
               | (stalled & (rn <= self.stall_rtol * f) & (e <= self.stall_etol * E)))
         ok = ok & lin.satisfied & jnp.isfinite(rn)
         finite = jnp.isfinite(rn) & jnp.isfinite(e) & _finite(lin.step)

@@ -315,7 +315,8 @@ class StepRecord:
     """One attempted increment (host driver): `load_factor` (its target `t`), `converged`,
     `iterations` (Newton updates), `residual_norms` (`‖R‖` per linearisation, first entry
     before any update), `energy_norms` (`|δ·R|`), `floors` (round-off estimates), `time` (s),
-    `reason` (empty when converged)."""
+    `reason` (empty when converged), `checks` (cheap convergence checks tried: each passed one
+    replaced a linearisation, see `Newton`)."""
 
     load_factor: float
     converged: bool
@@ -325,6 +326,7 @@ class StepRecord:
     floors: list
     time: float
     reason: str = ""
+    checks: int = 0
 
 
 @dataclasses.dataclass
@@ -411,7 +413,8 @@ def solve_host(path: PathFollower, problem: AbstractProblem, base, t0, targets, 
             rec = StepRecord(float(t), bool(ok), n, np.asarray(ns.residuals[:m]).tolist(),
                              np.asarray(ns.energies[:m]).tolist(),
                              np.asarray(ns.floors[:m]).tolist(),
-                             time.perf_counter() - t0_att, "" if ok else RESULTS[ns.result])
+                             time.perf_counter() - t0_att, "" if ok else RESULTS[ns.result],
+                             int(ns.checks))
             records.append(rec)
             if ok:
                 ts.append(float(state.t))

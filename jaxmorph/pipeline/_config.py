@@ -41,6 +41,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "control": (str, "pressure", ("pressure", "volume")),
         "max_volume_ratio": ((int, float), 3.0, "positive"),
         "compare_design": (bool, True, None),
+        "match": (bool, True, None),
     },
     # Beyond the paper (jaxmorph.refine): off unless iterations > 0; the verification then
     # inflates the refined pattern (at [verify]'s pressure, thickness and ratio).
@@ -60,8 +61,10 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
 # the CLI default l = 0.1 has no growing mode (measured: U decays to std 4e-11 by t = 1200, the
 # Turing stage's "no pattern" error), while l = 0.05 gives stripes along the fibres (⟨cos 2δ⟩ =
 # 0.88, 82 % of iso-line length within 15°, period 4.5 mm, stiff area 0.500).
+# The verification follows the print by volume control (through its pressure maximum) until it
+# bends as far as the design (the matched load, `jaxmorph.verify._match`), from 2 kPa steps.
 QUICK = {"pattern": {"refine": 2, "l": 0.05},
-         "verify": {"steps": 4}}
+         "verify": {"steps": 4, "pressure_kpa": 8.0, "control": "volume"}}
 
 
 @dataclasses.dataclass(frozen=True)

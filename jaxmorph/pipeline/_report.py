@@ -16,6 +16,7 @@ FIGURES = {  # report section -> file, relative to the run directory
     "S5 segment-angle histogram": "pattern/s5_histogram.png",
     "Deformed shapes (two-material pattern vs orientation design)": "figures/deformed_shapes.png",
     "Bend angle vs pressure (S8)": "verify/bend_angle.png",
+    "Bend angle vs load / matched load (design at its load case, print)": "verify/bend_normalised.png",
 }
 REFINE_FIGURES = {  # only when the refine stage ran
     "Refined pattern (before / after, unrolled surface)": "refine/before_after.png",
@@ -116,7 +117,8 @@ def write_report(run_dir, summary: dict) -> Path:
                      f"{_fmt(s['seconds'])} |")
     for sec, title in (("design", "Orientation design"), ("pattern", "Turing pattern (S5)"),
                        ("refine", "Pattern refinement (printed pattern's centreline error)"),
-                       ("verify", "Verification (two-material inflation, S8)")):
+                       ("verify", "Verification (two-material inflation, S8)"),
+                       ("matched", "Print vs design at the matched load (equal S8 bend angle)")):
         if sec not in summary:
             continue
         lines += ["", f"## {title}", "", "| quantity | value |", "|---|---|"]

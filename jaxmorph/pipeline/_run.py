@@ -144,7 +144,9 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                                   steps=v["steps"], thickness=v["thickness"], refine=v["refine"],
                                   ratio=v["ratio"], control=v["control"],
                                   max_volume_ratio=v["max_volume_ratio"],
-                                  compare_design=v["compare_design"], progress=prog)
+                                  compare_design=v["compare_design"], progress=prog,
+                                  design_dir=out / "design" if config.problem.geometry["kind"]
+                                  == "tube" else None, match=v["match"])
         seconds[stage] = round(time.perf_counter() - ts, 2)
         _mark(out, stage, hashes[stage], True, cfg[stage], seconds[stage])
     from ._report import shapes_figure, write_report
@@ -153,8 +155,29 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
     summary = collect_summary(out, config, hashes, done, seconds)
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     io.write_json(out / "summary.json", summary, default=float)
+    io.write_json(out / "report.json", headline(config, summary), default=float)
     write_report(out, summary)
     return summary
+
+
+def headline(config, summary) -> dict:
+    """`report.json`: the run's headline numbers (None where a stage does not define one):
+    `target_bend_deg` (a C-shape's target), `design_bend_deg`, `design_rms_mm` (centreline to
+    target), `print_bend_deg`, `print_match_load` (kPa, the print's load of equal bend),
+    `print_match_reached`, `print_rms_mm` / `print_max_mm` (print vs design surfaces there),
+    `tube_length_mm`, `wall_s`."""
+    o, g = config.problem.objective, config.problem.geometry
+    d, m = summary.get("design", {}), summary.get("matched") or {}
+    arc = o["kind"] == "centreline" and o["curve"] == "arc" and not o["curve_file"]
+    return {"case": config.case, "quick": config.quick,
+            "target_bend_deg": float(o["angle_deg"]) if arc else None,
+            "design_bend_deg": d.get("bend_angle_deg"),
+            "design_rms_mm": d.get("centreline_rms_error_mm"),
+            "print_bend_deg": m.get("bend_deg"), "print_match_load": m.get("load_kPa"),
+            "print_match_reached": m.get("reached"), "print_rms_mm": m.get("rms_mm"),
+            "print_max_mm": m.get("max_mm"),
+            "tube_length_mm": float(g["length"]) if g["kind"] == "tube" else None,
+            "wall_s": summary.get("seconds")}
 
 
 def collect_summary(out, config, hashes, skipped, seconds) -> dict:
@@ -190,6 +213,8 @@ def collect_summary(out, config, hashes, skipped, seconds) -> dict:
                             "design_final_bend_angle_deg", "shape_rms_mm", "shape_max_mm",
                             "shape_rms_over_length", "final_volume_ratio", "modulus_ratio",
                             "stiff_area_fraction", "nodes", "triangles")),
+        **({"matched": {k: v for k, v in vs["matched"].items() if k != "design_curve"}}
+           if vs.get("matched") else {}),
         **extra,
         "config": config.to_dict(),
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",

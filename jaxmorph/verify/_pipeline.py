@@ -84,11 +84,14 @@ def _fibre_tensors(fibre):
 
 
 def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.STIFF,
-                    soft=materials.SOFT, control="pressure", max_volume_ratio=3.0, progress=None):
+                    soft=materials.SOFT, control="pressure", max_volume_ratio=3.0, progress=None,
+                    until_bend_deg=None):
     """Inflate the two-material tube. **Returns** `(pressures (MPa), states, bend (deg))` for the
     converged steps (pressure control stops at the last converged step if a pressure maximum is
-    met; volume control follows the path past it until the largest requested pressure or the
-    cavity volume `max_volume_ratio · V₀`, whichever comes first)."""
+    met; volume control follows the path past it until the largest requested pressure, the
+    cavity volume `max_volume_ratio · V₀` or, with `until_bend_deg`, the first state bent at
+    least that far, whichever comes first). A volume step that fails to converge ends the path
+    there: the states so far are returned, not lost."""
     model = shell.ShellModel.build(mesh, tube.boundary_conditions(mesh))
     law = two_phase(phase, stiff, soft)
     tip = tube.tip_ring(mesh)
@@ -116,9 +119,20 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
         ps, states = [float(pressures[0])], [small.state]
         state, dv = small.state, v1 - 1.0
         vr = v1
+        bent = lambda st: float(tube.bend_angle(st.x, X, tip))  # noqa: E731
         while ps[-1] < pmax and vr + dv <= max_volume_ratio and len(ps) < 200:
+            if until_bend_deg is not None and bent(state) >= until_bend_deg:
+                break
             vr = vr + dv
-            path = inflate_volume(model, params, [vr], state=state, pressure=ps[-1])
+            try:
+                # three halvings, not eight: a failing step past a limit point otherwise
+                # spends minutes in 25-iteration attempts (measured: > 7 min at V/V0 = 1.9)
+                path = inflate_volume(model, params, [vr], state=state, pressure=ps[-1],
+                                      max_cutbacks=3)
+            except Exception as e:  # noqa: BLE001 - keep the converged part of the path
+                if progress is not None:
+                    progress(f"volume control stopped at V/V0 = {vr:.4f}: {str(e).splitlines()[0]}")
+                break
             state = path.states[-1]
             ps.append(path.pressures[-1])
             states.append(state)
@@ -148,7 +162,7 @@ def design_shapes(mesh, fibre, pressures, thickness=1.0, progress=None):
     return np.asarray(res.load_factors) * pmax, res.states, np.asarray(bend)
 
 
-def _plot(path, curves, title):
+def _plot(path, curves, title, xlabel="pressure (kPa)", scale=1e3):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -156,8 +170,8 @@ def _plot(path, curves, title):
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for label, (p, b, style) in curves.items():
-        ax.plot(1e3 * np.asarray(p), b, style, label=label)
-    ax.set_xlabel("pressure (kPa)")
+        ax.plot(scale * np.asarray(p), b, style, label=label)
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("bend angle (deg)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -174,16 +188,55 @@ def _write_pvd(path, files, times):
                f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
 
 
+def read_design_shape(design_dir):
+    """`(X (N, 3), x (N, 3), triangles (M, 3), bend_deg, pressure_kPa, thickness_mm, mesh,
+    fibre (N, 3))` of a design directory (`deformed.vtu`, `summary.json`, `design.npz` of
+    `jaxmorph design`): the design's reference and deformed nodes at its own load case."""
+    import meshio
+
+    d = Path(design_dir)
+    for f in ("deformed.vtu", "summary.json", "design.npz"):
+        if not (d / f).is_file():
+            raise ValueError(f"{d}: not a design directory (no {f}; written by 'jaxmorph design')")
+    m = meshio.read(d / "deformed.vtu")
+    x = np.asarray(m.points, float)
+    X = x - np.asarray(m.point_data["displacement"], float)
+    s = json.loads((d / "summary.json").read_text())
+    if "bend_angle_deg" not in s:
+        raise ValueError(f"{d}/summary.json: no bend_angle_deg (not a tube design)")
+    load = s["problem"]["load"]
+    b = load_bundle(d / "design.npz")
+    return (X, x, np.asarray(m.cells_dict["triangle"]), float(s["bend_angle_deg"]),
+            float(load["pressure_kpa"]), float(load["thickness"]), b.mesh,
+            np.asarray(b.fields["fibre"], float))
+
+
+def _design_dir_of(meta):
+    """The pattern's design directory when it still exists and holds a tube design."""
+    d = ((meta or {}).get("design") or {}).get("directory")
+    if not d or not (Path(d) / "deformed.vtu").is_file() or not (Path(d) / "summary.json").is_file():
+        return None
+    try:
+        return Path(d) if "bend_angle_deg" in json.loads((Path(d) / "summary.json").read_text()) else None
+    except (OSError, ValueError):
+        return None
+
+
 def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thickness=1.0,
                    refine=0, ratio=None, control="pressure", max_volume_ratio=3.0,
-                   compare_design=True, progress=None):
+                   compare_design=True, progress=None, design_dir=None, match=True):
     """The whole `jaxmorph verify` run. Pressures in kPa here (the CLI's unit), MPa inside.
 
     **Arguments:** `pattern_dir`; `out_dir`; `pressure_kpa` final pressure; `steps` pressure
     steps; `thickness` wall (mm); `refine` midpoint subdivisions; `ratio` stiff/soft modulus
     ratio (S10; `None`: the S7 presets, ratio ≈ 60); `control` `"pressure"` or `"volume"`;
     `max_volume_ratio` where volume control stops; `compare_design` also inflate the
-    orientation design (pressure control, to the pattern's pressures up to the largest one).
+    orientation design (pressure control, to the pattern's pressures up to the largest one);
+    `design_dir` the design directory (default: the one the pattern was made from, when it
+    still exists) and `match`: compare the print with the design's own deformed shape at the
+    print's load of equal S8 bend angle (`jaxmorph.verify._match`; volume control then stops
+    once the print is bent that far): `summary["matched"]`, `matched.vtu`, and both bend
+    curves against the load normalised by each one's matched load in `bend_normalised.png`.
     **Returns:** the summary dict (also written to `summary.json`).
     """
     t0 = time.perf_counter()
@@ -206,12 +259,14 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
             raise ValueError(f"ratio must be > 0, got {ratio}")
         soft = stiff.scaled(1.0 / float(ratio))
     out = Path(out_dir)
+    design_dir = Path(design_dir) if design_dir is not None else _design_dir_of(meta)
+    target = read_design_shape(design_dir) if (match and design_dir is not None) else None
     out.mkdir(parents=True, exist_ok=True)
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
-    ps, states, bend, model, params = inflate_pattern(mesh, phase, pressures, thickness=thickness,
-                                                      stiff=stiff, soft=soft, control=control,
-                                                      max_volume_ratio=max_volume_ratio,
-                                                      progress=progress)
+    ps, states, bend, model, params = inflate_pattern(
+        mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control=control,
+        max_volume_ratio=max_volume_ratio, progress=progress,
+        until_bend_deg=None if target is None else target[3])
     X = np.asarray(params.X)
     files = []
     for k, s in enumerate(states):
@@ -256,6 +311,9 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
                         "shape_rms_mm": float(cols["shape_rms_mm"][n - 1]),
                         "shape_max_mm": float(cols["shape_max_mm"][n - 1]),
                         "shape_rms_over_length": float(cols["shape_rms_mm"][n - 1] / L)})
+    if target is not None:
+        summary["matched"] = _matched(out, mesh, phase, X, states, bend, ps, vol, target,
+                                      pattern_dir)
     header = ",".join(cols)
     with atomic_path(out / "bend_angle.csv") as tmp:
         np.savetxt(tmp, np.column_stack(list(cols.values())), delimiter=",",
@@ -264,6 +322,33 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir):
+    """The matched-load comparison (`_match.match_design`), its files and summary."""
+    from ._match import match_design
+
+    dX, dx, dtri, dbend, dp, dt, dmesh, dfibre = target
+    m = match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps, vol,
+                     dX, dx, dtri, dbend)
+    L = float(np.ptp(dX, axis=0).max())
+    write_mesh(out / "matched.vtu", mesh, points=m.x, cell_data={"phase": phase},
+               point_data={"displacement": m.x - X, "distance_to_design": m.distance,
+                           "design_position": m.design_x})
+    # the design's own path at its load case, for the normalised bend curves
+    dps, _, dbends = design_shapes(dmesh, dfibre, np.linspace(0.25, 1.0, 4) * dp * 1e-3,
+                                   thickness=dt)
+    fd, fp = 1e3 * np.asarray(dps) / dp, 1e3 * np.asarray(ps) / m.load_kPa
+    _plot(out / "bend_normalised.png",
+          {"design (SVK composite, own load case)": (fd, dbends, "s--"),
+           "print (two-material Neo-Hookean)": (fp, bend, "o-")},
+          f"S8 bend vs load / matched load: {Path(pattern_dir).name}",
+          xlabel="load / matched load", scale=1.0)
+    s = m.summary(L)
+    s.update({"design_pressure_kPa": dp, "design_thickness_mm": dt, "tube_length_mm": L,
+              "design_curve": {"load_fraction": fd.tolist(),
+                               "bend_deg": np.asarray(dbends).tolist()}})
+    return s
 
 
 def _area_fraction(mesh, phase):

@@ -1,0 +1,134 @@
+"""The print against its design at a matched load.
+
+The two-material print and the orientation design are different structures (Neo-Hookean
+stripes with a 1 mm wall against an SVK composite at the design's wall and pressure), so they
+are compared where they are meant to agree: at the print's load whose **S8 bend angle equals the
+design's** at its own load case (`jaxmorph.tube.bend_angle`, the same rule for every case and
+in `jaxmorph refine`). Along the print's path the bend angle is interpolated linearly between
+the two converged states that bracket the design's angle; the print's shape there is the same
+linear blend of the two states' positions (second-order accurate in the step). The shape
+difference is measured at the same material points: each node of the print mesh is located on
+the design mesh's reference surface (closest point of the closest triangle), carried to the
+design's deformed surface with the same barycentric weights, and its distance to the print's
+node is the pointwise error (RMS and max, mm). The print mesh of `jaxmorph pattern` is a
+midpoint subdivision of the design mesh, so its nodes lie exactly on design triangles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+def locate(points, X, triangles, chunk=1024):
+    """For each of `points` `(P, 3)`: the closest triangle of the surface `X` `(N, 3)`,
+    `triangles` `(M, 3)` and the barycentric weights of the closest point found (projection
+    onto the triangle's plane, weights clipped to the triangle). **Returns** `(tri (P,),
+    weights (P, 3), gap (P,))`, `gap` the distance (mm) from each point to its surface point."""
+    points = np.asarray(points, float)
+    X = np.asarray(X, float)
+    T = np.asarray(triangles)
+    a, b, c = X[T[:, 0]], X[T[:, 1]], X[T[:, 2]]
+    e1, e2 = b - a, c - a
+    g11, g12, g22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    det = g11 * g22 - g12 ** 2
+    if not np.all(det > 0):
+        raise ValueError("locate: the surface has degenerate (zero-area) triangles")
+    tri, wts, gaps = [], [], []
+    for s in range(0, len(points), chunk):
+        d = points[s:s + chunk, None, :] - a[None]  # (p, M, 3)
+        r1, r2 = (d * e1).sum(-1), (d * e2).sum(-1)
+        l1 = (g22 * r1 - g12 * r2) / det
+        l2 = (g11 * r2 - g12 * r1) / det
+        w = np.stack([1.0 - l1 - l2, l1, l2], -1).clip(0.0, None)
+        w /= w.sum(-1, keepdims=True)
+        q = w[..., 0, None] * a + w[..., 1, None] * b + w[..., 2, None] * c
+        dist = np.linalg.norm(points[s:s + chunk, None, :] - q, axis=-1)
+        k = np.argmin(dist, axis=1)
+        i = np.arange(len(k))
+        tri.append(k)
+        wts.append(w[i, k])
+        gaps.append(dist[i, k])
+    return np.concatenate(tri), np.concatenate(wts), np.concatenate(gaps)
+
+
+def carried(x, triangles, tri, weights):
+    """Positions `(P, 3)` of located points (`locate`) on the deformed surface `x` `(N, 3)`."""
+    corners = np.asarray(x, float)[np.asarray(triangles)[tri]]  # (P, 3, 3)
+    return np.einsum("pk,pkj->pj", weights, corners)
+
+
+def bracket(bends, target):
+    """`(k, w)` with `bends[k] + w (bends[k+1] − bends[k]) = target`, `w` in [0, 1], at the
+    first crossing of `target` along the path `bends` `(n,)`; `None` when it is never reached
+    (`target` above every value) — or `(k, 0)` when `bends[k] == target` exactly."""
+    b = np.asarray(bends, float)
+    for k in range(len(b)):
+        if b[k] == target:
+            return k, 0.0
+        if k + 1 < len(b) and (b[k] - target) * (b[k + 1] - target) < 0:
+            return k, float((target - b[k]) / (b[k + 1] - b[k]))
+    return None
+
+
+@dataclasses.dataclass
+class Match:
+    """The print at the design's bend angle. `reached` (False: the print's path never bends
+    as far; the other fields then describe its closest state, the last); `load_kPa` and
+    `volume_ratio` there (interpolated); `bend_deg` (the print's, = `design_bend_deg` when
+    reached); `rms_mm`, `max_mm` the pointwise distance between the two surfaces; `x` `(P, 3)`
+    the print's matched shape; `distance` `(P,)` per print node; `design_x` `(P, 3)` the
+    design's surface at the print's nodes."""
+
+    reached: bool
+    load_kPa: float
+    volume_ratio: float
+    bend_deg: float
+    design_bend_deg: float
+    rms_mm: float
+    max_mm: float
+    x: np.ndarray
+    distance: np.ndarray
+    design_x: np.ndarray
+
+    def summary(self, length_mm: float) -> dict:
+        """The scalar fields (JSON-able), with `rms_over_length` for a tube of `length_mm`."""
+        return {"rule": "bend angle (S8)", "reached": self.reached, "load_kPa": self.load_kPa,
+                "volume_ratio": self.volume_ratio, "bend_deg": self.bend_deg,
+                "design_bend_deg": self.design_bend_deg, "rms_mm": self.rms_mm,
+                "max_mm": self.max_mm, "rms_over_length": self.rms_mm / length_mm}
+
+
+def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, design_triangles,
+                 design_bend_deg) -> Match:
+    """Compare the print's path with the design's shape at the matched load (module notes).
+
+    **Arguments:** `X` `(P, 3)` print reference nodes; `xs` `(n, P, 3)` its converged states
+    along the path; `bends`, `pressures_kpa`, `volumes` `(n,)` their S8 bend angles (deg),
+    pressures (kPa) and cavity volume ratios; `design_X`, `design_x` `(N, 3)` the design mesh's
+    reference and deformed nodes, `design_triangles` `(M, 3)`; `design_bend_deg` the design's
+    bend at its load case.
+    """
+    xs = np.asarray(xs, float)
+    if xs.ndim != 3 or len(xs) != len(bends) or len(xs) == 0:
+        raise ValueError(f"match_design: {len(bends)} bend angles for states of shape {xs.shape}")
+    tri, w, gap = locate(X, design_X, design_triangles)
+    L = float(np.ptp(np.asarray(design_X), axis=0).max())
+    if gap.max() > 1e-2 * L:  # the meshes must describe the same tube
+        raise ValueError(f"match_design: the print mesh does not lie on the design's reference "
+                         f"surface (a node is {gap.max():.3g} mm off it): not the same tube")
+    dx = carried(design_x, design_triangles, tri, w)
+    hit = bracket(bends, float(design_bend_deg))
+    lerp = lambda v, k, t: (1 - t) * v[k] + t * v[min(k + 1, len(v) - 1)]  # noqa: E731
+    if hit is None:
+        k, t = len(xs) - 1, 0.0
+    else:
+        k, t = hit
+    x = lerp(xs, k, t)
+    d = np.linalg.norm(x - dx, axis=1)
+    return Match(reached=hit is not None, load_kPa=float(lerp(np.asarray(pressures_kpa), k, t)),
+                 volume_ratio=float(lerp(np.asarray(volumes), k, t)),
+                 bend_deg=float(lerp(np.asarray(bends), k, t)),
+                 design_bend_deg=float(design_bend_deg), rms_mm=float(np.sqrt(np.mean(d ** 2))),
+                 max_mm=float(d.max()), x=x, distance=d, design_x=dx)
