@@ -54,6 +54,10 @@ OUT.mkdir(parents=True, exist_ok=True)
 over = {} if FULL else {"geometry": {"length": 24.0, "radius": 4.0, "n_circ": 6},
                         "load": {"pressure_kpa": 40.0}, "objective": {"weight_tangent": 1.0},
                         "newton": {"n_steps": 3}}
+# (the tiny tube at the settings its checks were measured at: 40 kPa, tip weight 1, and the
+# single-diagonal wall mesh; the c-shape case itself: README "Reaching the target")
+if not FULL:
+    over["geometry"]["diagonals"] = "uniform"
 over["optimiser"] = {"max_iter": 6 if FULL else 2}
 problem = design.builtin_problem("c-shape", quick=FULL, overrides=over)
 built = problem.build()

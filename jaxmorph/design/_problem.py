@@ -79,6 +79,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "n_circ": (int, 12, "n>=6"),
         "n_axial": ((int, type(None)), None, "n>=1"),
         "caps": (str, "flat", ("flat", "hemisphere")),
+        "diagonals": (str, "uniform", ("uniform", "alternate")),
         "major_radius": ((int, float), 40.0, "positive"),
         "minor_radius": ((int, float), 8.0, "positive"),
         "n_major": (int, 24, "n>=6"),
@@ -355,8 +356,11 @@ BUILTIN_CASES: dict[str, dict] = {
                 # p r / t reaches the tube's pressure maximum (≈ 1.3 MPa), so the reachable bend
                 # grows with the slenderness L / r: 34° for 80 / 8 mm at 40 kPa, ≈ 50° for
                 # 80 / 5 mm at 60 kPa. The tip term weighs 10×: at weight 1 (length scale r)
-                # a 20° tip error costs less than 1.5 mm of tip position.
-                "geometry": {"length": 80.0, "radius": 5.0}, "load": {"pressure_kpa": 60.0},
+                # a 20° tip error costs less than 1.5 mm of tip position. The wall's quads are
+                # cut along alternating diagonals: the uniform cut is handed and bends the tube
+                # out of its plane (`mesh.closed_tube`); measured 55.5° against 47.8°.
+                "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
+                "load": {"pressure_kpa": 60.0},
                 "objective": {"kind": "centreline", "curve": "arc", "angle_deg": 60.0,
                               "weight_tangent": 10.0}},
     "s-shape": {"name": "s-shape", "description": "tube bending into an S: two opposite arcs",
@@ -584,7 +588,8 @@ def _build(p: DesignProblem) -> BuiltProblem:
     check_problem_size(p)
     g, o = p.geometry, p.objective
     if g["kind"] == "tube":
-        m = _mesh.closed_tube(g["length"], g["radius"], g["n_circ"], g["n_axial"], caps=g["caps"])
+        m = _mesh.closed_tube(g["length"], g["radius"], g["n_circ"], g["n_axial"], caps=g["caps"],
+                              diagonals=g["diagonals"])
         bcs = _tube.boundary_conditions(m)
         ref = np.broadcast_to([0.0, 0.0, 1.0], (m.n_nodes, 3))
         sec = _tube.sections(m)

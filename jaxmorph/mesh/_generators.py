@@ -33,7 +33,8 @@ def _line_sets(rings, angles_deg, prefix="line_"):
     return sets
 
 
-def closed_tube(length=100.0, radius=10.0, n_circ=32, n_axial=None, caps="flat", n_cap=None):
+def closed_tube(length=100.0, radius=10.0, n_circ=32, n_axial=None, caps="flat", n_cap=None,
+                diagonals="uniform"):
     """A closed tube along +z from z = 0 (clamped end) to z = `length` (tip), with end caps.
 
     **Arguments:**
@@ -42,6 +43,10 @@ def closed_tube(length=100.0, radius=10.0, n_circ=32, n_axial=None, caps="flat",
     - `n_axial`: element rows along the wall (default: square-ish elements).
     - `caps`: `"flat"` (discs) or `"hemisphere"` (domes of the tube radius beyond each end).
     - `n_cap`: rings on each cap (default: matched to the circumferential spacing).
+    - `diagonals`: how the wall's quads are cut (`revolve`): `"uniform"` (default, every quad
+      the same way: a handed mesh, which bends an inflated tube out of its plane of symmetry,
+      measured 0.75 mm of 8 mm tip travel on the quick tube, benchmarks/README.md) or
+      `"alternate"` (checkerboard cuts, no handedness; the c-shape case's default).
 
     **Node sets:** `clamped` (the whole base cap, z ≤ 0), `tip` (the whole tip cap, z ≥ L),
     `base_ring`, `tip_ring` (the wall's end rings), `base_center`, `tip_center` (the poles),
@@ -83,7 +88,7 @@ def closed_tube(length=100.0, radius=10.0, n_circ=32, n_axial=None, caps="flat",
     z = np.concatenate([-cap_dz, wall_z[1:-1], L + cap_dz[::-1]])
     n = np.concatenate([cap_n, np.full(n_axial - 1, n_circ), cap_n[::-1]])
     u_ring = np.concatenate([-cap_s, wall_z[1:-1], L + cap_s[::-1]])
-    points, tris, rings, band = revolve(r, z, n)
+    points, tris, rings, band = revolve(r, z, n, diagonals=diagonals)
 
     nr = len(rings)
     base_ring, tip_ring = n_cap, nr - 1 - n_cap
@@ -108,8 +113,10 @@ def closed_tube(length=100.0, radius=10.0, n_circ=32, n_axial=None, caps="flat",
     return TriMesh.from_arrays(points, tris, node_sets, element_sets, uv)
 
 
-def open_cylinder(length=100.0, radius=10.0, n_circ=32, n_axial=None, theta_range=None):
-    """An open cylindrical wall along +z (or a sector of it when `theta_range = (θ0, θ1)` rad).
+def open_cylinder(length=100.0, radius=10.0, n_circ=32, n_axial=None, theta_range=None,
+                  diagonals="uniform"):
+    """An open cylindrical wall along +z (or a sector of it when `theta_range = (θ0, θ1)` rad);
+    `diagonals` as for `closed_tube` (default `"uniform"`).
 
     **Node sets:** `bottom` (z = 0), `top` (z = L); for a sector also `theta0`, `theta1`
     (the straight edges); `line_0`, `line_90`, `line_180`, `line_270` for a full cylinder.
@@ -128,7 +135,8 @@ def open_cylinder(length=100.0, radius=10.0, n_circ=32, n_axial=None, theta_rang
     n_axial = max(1, int(round(L / h))) if n_axial is None else _positive(
         "n_axial", n_axial, integer=True, minimum=1)
     z = L * np.arange(n_axial + 1) / n_axial
-    points, tris, rings, _ = revolve(np.full_like(z, R), z, np.full(len(z), n_circ), theta_range)
+    points, tris, rings, _ = revolve(np.full_like(z, R), z, np.full(len(z), n_circ), theta_range,
+                                     diagonals=diagonals)
     uv = np.zeros((len(points), 2))
     for kk, (idx, th) in enumerate(rings):
         uv[idx] = np.stack([np.full_like(th, z[kk]), R * th], 1)

@@ -3,7 +3,9 @@
 A profile is a sequence of rings `(r, z)` around the z axis. Ring k carries `n_k` nodes evenly
 spaced in θ (one node where r = 0: a pole). Consecutive rings are stitched by merging their nodes
 in angle order, which handles rings with different node counts (caps, domes) and equal counts
-(cylinders) alike. Traversing the profile counter-clockwise around the enclosed region of the
+(cylinders) alike. Between two rings of the same node angles that merge cuts every quad along
+the same diagonal, which makes the wall's triangulation handed (chiral); `diagonals =
+"alternate"` cuts them along alternating diagonals instead (no handedness). Traversing the profile counter-clockwise around the enclosed region of the
 (r, z) half-plane gives outward normals.
 """
 
@@ -16,6 +18,20 @@ def _ring_angles(n, theta0, theta1, full):
     if full:
         return theta0 + TWO_PI * np.arange(n) / n
     return np.linspace(theta0, theta1, n)
+
+
+def _quads(ia, ib, band, full):
+    """Triangles between two rings of equal node angles: one quad per node gap, split along
+    alternating diagonals (checkerboard in `(gap + band)` parity). A single diagonal direction
+    everywhere would make the tube's triangulation chiral, and a chiral mesh couples inflation
+    and bending with a spurious twist (tens of degrees on a coarse tube)."""
+    n = len(ia)
+    q = np.arange(n if full else n - 1)
+    a0, a1, b0, b1 = ia[q], ia[(q + 1) % n], ib[q], ib[(q + 1) % n]
+    flip = ((q + band) % 2 == 1)[:, None]
+    t1 = np.where(flip, np.stack([a0, a1, b1], 1), np.stack([a0, a1, b0], 1))
+    t2 = np.where(flip, np.stack([a0, b1, b0], 1), np.stack([a1, b1, b0], 1))
+    return np.concatenate([t1, t2])
 
 
 def _stitch(ia, ta, ib, tb, full):
@@ -50,7 +66,10 @@ def _stitch(ia, ta, ib, tb, full):
     return tri
 
 
-def revolve(r, z, counts, theta_range=None, closed_profile=False):
+DIAGONALS = ("uniform", "alternate")
+
+
+def revolve(r, z, counts, theta_range=None, closed_profile=False, diagonals="uniform"):
     """Triangulate the surface of revolution of a ring profile about the z axis.
 
     **Arguments:**
@@ -58,10 +77,14 @@ def revolve(r, z, counts, theta_range=None, closed_profile=False):
     - `counts`: `(K,)` nodes per ring (ignored at poles).
     - `theta_range`: `None` for a full revolution, or `(θ0, θ1)` in radians for a sector.
     - `closed_profile`: stitch the last ring back to the first (a torus).
+    - `diagonals`: `"uniform"` (every quad between rings of equal node angles cut the same way)
+      or `"alternate"` (checkerboard cuts; see the module notes).
 
     **Returns:** `(points (N, 3), triangles (M, 3), rings: list of (node indices, angles),
     tri_ring: (M,) index of the first ring of each triangle's band)`.
     """
+    if diagonals not in DIAGONALS:
+        raise ValueError(f"diagonals must be one of {DIAGONALS}, got {diagonals!r}")
     full = theta_range is None
     t0, t1 = (0.0, TWO_PI) if full else theta_range
     pts, rings, start = [], [], 0
@@ -80,7 +103,11 @@ def revolve(r, z, counts, theta_range=None, closed_profile=False):
     tris, band_of = [], []
     for k in bands:
         (ia, ta), (ib, tb) = rings[k], rings[(k + 1) % len(rings)]
-        t = _stitch(ia, ta, ib, tb, full)
+        if (diagonals == "alternate" and len(ia) == len(ib) > 1
+                and np.allclose(ta, tb, rtol=0, atol=1e-12)):
+            t = _quads(ia, ib, k, full)
+        else:
+            t = _stitch(ia, ta, ib, tb, full)
         tris.append(t)
         band_of.append(np.full(len(t), k))
     return np.concatenate(pts), np.concatenate(tris), rings, np.concatenate(band_of)

@@ -13,7 +13,11 @@ From a pattern directory (`pattern.npz`: the design mesh, nodal `U`, element `ph
    passes pressure maxima) to the requested pressure and record the S8 bend angle per step;
 4. the orientation design at the same pressures (anisotropic SVK composite of the design stage,
    `a = n⊗n` from the pattern's `fibre` field, on the same mesh) and the shape difference
-   (RMS / max node distance, bend-angle difference).
+   (RMS / max node distance, bend-angle difference);
+5. the print against the design's own deformed shape at the **matched load**: the print's load
+   of equal S8 bend angle (`_match`; volume control stops once the print bends that far), with
+   the pointwise RMS / max distance of the two surfaces there (`summary["matched"]`,
+   `matched.vtu`) and both bend curves against load / matched load (`bend_normalised.png`).
 
 Outputs: `bend_angle.csv` (pressure, bend angle, cavity volume ratio V/V₀, design bend angle,
 shape difference), `bend_angle.png`, `shapes.pvd` + `shape_XXXX.vtu` (deformed pattern
@@ -130,8 +134,16 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
                 path = inflate_volume(model, params, [vr], state=state, pressure=ps[-1],
                                       max_cutbacks=3)
             except Exception as e:  # noqa: BLE001 - keep the converged part of the path
+                # a cut-back step may have converged part of the way: keep that state too
+                part = getattr(e, "last_state", None)
+                t_part = getattr(e, "last_load_factor", None)
+                if part is not None and t_part is not None and t_part > vr - dv + 1e-9:
+                    states.append(part[0])
+                    ps.append(float(part[1]))
                 if progress is not None:
-                    progress(f"volume control stopped at V/V0 = {vr:.4f}: {str(e).splitlines()[0]}")
+                    progress(f"volume control stopped at V/V0 = {vr:.4f} (kept the path to "
+                             f"{t_part if t_part is not None else vr - dv:.4f}): "
+                             f"{str(e).splitlines()[0]}")
                 break
             state = path.states[-1]
             ps.append(path.pressures[-1])
