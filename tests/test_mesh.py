@@ -15,6 +15,8 @@ def _edge_counts(tris):
 GENERATORS = {
     "tube_flat": lambda: M.closed_tube(40.0, 5.0, 16),
     "tube_hemi": lambda: M.closed_tube(40.0, 5.0, 16, caps="hemisphere"),
+    "tube_alternate": lambda: M.closed_tube(40.0, 5.0, 16, diagonals="alternate"),
+    "open_cylinder_alternate": lambda: M.open_cylinder(20.0, 5.0, 16, diagonals="alternate"),
     "open_cylinder": lambda: M.open_cylinder(20.0, 5.0, 16),
     "panel": lambda: M.cylindrical_panel(),
     "hemisphere": lambda: M.hemisphere(10.0, 24),
@@ -24,7 +26,7 @@ GENERATORS = {
     "sheet": lambda: M.flat_sheet(10.0, 4.0, 10, 4),
     "sealed": lambda: M.sealed_sheet(10.0, 4.0, 10, 4, 0.5),
 }
-CLOSED = {"tube_flat", "tube_hemi", "ring", "sealed"}
+CLOSED = {"tube_flat", "tube_hemi", "tube_alternate", "ring", "sealed"}
 
 
 @pytest.mark.parametrize("name", sorted(GENERATORS))
@@ -48,6 +50,31 @@ def test_closed_meshes_point_outward(name):
     # Translating a closed surface leaves its volume unchanged.
     shifted = m.points + jnp.array([3.0, -7.0, 11.0])
     assert float(M.enclosed_volume(m, shifted)) == pytest.approx(float(M.enclosed_volume(m)), rel=1e-12)
+
+
+def _wall_edges_mirrored(m):
+    """Whether the tube wall's set of edges maps onto itself under the mirror y -> -y."""
+    X = np.asarray(m.points)
+    wall = np.asarray(m.triangles)[np.asarray(m.element_sets["wall"])]
+    e = np.sort(np.concatenate([wall[:, [0, 1]], wall[:, [1, 2]], wall[:, [2, 0]]]), axis=1)
+    key = {tuple(np.round(X[i], 9)): i for i in range(len(X))}
+    image = np.array([key.get(tuple(np.round(p * [1, -1, 1], 9)), -1) for p in X])
+    assert np.all(image >= 0)  # the nodes are mirror-symmetric either way
+    edges = {tuple(r) for r in e.tolist()}
+    return all(tuple(sorted((int(image[a]), int(image[b])))) in edges for a, b in edges)
+
+
+def test_alternate_diagonals_make_the_wall_mirror_symmetric():
+    """A handed (uniform) cut of the wall's quads is not its own mirror image; the checkerboard
+    cut is, for an even number of nodes around (the mirror maps gap q to gap n − 1 − q: the
+    parity and the cut both flip). Same nodes, same number of triangles."""
+    u, a = M.closed_tube(40.0, 5.0, 16), M.closed_tube(40.0, 5.0, 16, diagonals="alternate")
+    np.testing.assert_array_equal(u.points, a.points)
+    assert u.n_elements == a.n_elements
+    assert not _wall_edges_mirrored(u)
+    assert _wall_edges_mirrored(a)
+    with pytest.raises(ValueError, match="diagonals"):
+        M.closed_tube(40.0, 5.0, 16, diagonals="random")
 
 
 def test_tube_wall_normals_point_away_from_axis():
