@@ -30,9 +30,12 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxmorph run c-shape --quick -o $(OUT)
 
 # Two workers, one test file per worker (files share compiled functions through module fixtures),
-# the heaviest files first (tests/conftest.py, HEAVY_FILES) instead of the most tests first.
+# the heaviest files first (tests/conftest.py, HEAVY_FILES) instead of the most tests first; in
+# two parts with fresh workers each (`--part`, tests/conftest.py: compiled code maps accumulate
+# in a worker up to the kernel's vm.max_map_count).
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder tests
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 1/2 tests && \
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 2/2 tests
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[peers]"

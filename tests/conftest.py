@@ -78,6 +78,37 @@ HEAVY_FILES = ["test_sensitivity.py", "test_refine.py", "test_design.py", "test_
                "test_turing_model.py", "test_turing_pattern.py"]
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--part", default=None, metavar="K/N",
+        help="run only part K of N (1-based) of the test files: the files in the order below, "
+             "dealt out in turn. `make test` runs the suite as two parts in two pytest runs: "
+             "each XLA compilation maps its code into the worker process, and one worker "
+             "running half the files reached the kernel's vm.max_map_count (65530) — 'LLVM "
+             "compilation error: Cannot allocate memory' — so every part starts fresh workers.")
+
+
+def _part(config):
+    v = config.getoption("--part")
+    if v is None:
+        return None
+    try:
+        k, n = (int(t) for t in v.split("/"))
+    except ValueError:
+        raise pytest.UsageError(f"--part: expected K/N (e.g. 1/2), got {v!r}") from None
+    if not 1 <= k <= n:
+        raise pytest.UsageError(f"--part: need 1 <= K <= N, got {v!r}")
+    return k, n
+
+
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(HEAVY_FILES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order in a file kept
+    part = _part(config)
+    if part is not None:
+        k, n = part
+        files = list(dict.fromkeys(item.path.name for item in items))  # in run order
+        mine = set(files[k - 1::n])
+        keep = [item for item in items if item.path.name in mine]
+        config.hook.pytest_deselected(items=[item for item in items if item.path.name not in mine])
+        items[:] = keep
