@@ -283,7 +283,8 @@ def make_pattern(design_dir, out_dir, model: TuringModel = TuringModel(), refine
     for _ in range(int(refine)):
         mesh, fibre = subdivide(mesh, fibre)
     run = run_pattern(mesh, fibre, model, **kw)
-    extra = {"design": {"directory": str(design_dir), "metadata": design_meta,
+    # absolute: `jaxmorph verify` finds the design to match from any working directory
+    extra = {"design": {"directory": str(Path(design_dir).resolve()), "metadata": design_meta,
                         "refine": int(refine)}, "nodes": mesh.n_nodes,
              "triangles": mesh.n_elements}
     meta = write_pattern(out_dir, run, model, extra)

@@ -273,6 +273,9 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
     out = Path(out_dir)
     design_dir = Path(design_dir) if design_dir is not None else _design_dir_of(meta)
     target = read_design_shape(design_dir) if (match and design_dir is not None) else None
+    if match and target is None and progress is not None:
+        progress("no tube design to match (the pattern names none that still exists): pass "
+                 "design_dir (--design DIR) for the matched-load comparison")
     out.mkdir(parents=True, exist_ok=True)
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
     ps, states, bend, model, params = inflate_pattern(
