@@ -183,3 +183,25 @@ def test_model_from_metadata_inverts_model_metadata():
     assert T.model_metadata(back) == T.model_metadata(m)
     with pytest.raises(ValueError, match="Turing model"):
         T.model_from_metadata({"kind": "pattern"})
+
+
+def test_pattern_refine_auto_resolves_the_stripe_period(tmp_path):
+    """`jaxmorph pattern --refine auto` (the default) subdivides until the mesh has at least 6
+    edges per expected stripe period: the fewest levels k with edge / 2^k <= period / 6."""
+    from jaxmorph.cli._pattern import _coarseness, _levels_needed
+
+    args = build_parser().parse_args(["pattern", "D", "-o", "x"])
+    assert args.refine == "auto"
+    assert build_parser().parse_args(["pattern", "D", "-o", "x", "--refine", "2"]).refine == 2
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["pattern", "D", "-o", "x", "--refine", "-1"])
+    m = mesh.closed_tube(40.0, 5.0, n_circ=8)
+    T.write_design(tmp_path, m, fibre=np.asarray(T.helical_fibres(m, 0.0)))
+    model = T.TuringModel()
+    x = np.asarray(m.points)[np.asarray(m.triangles)]
+    edge = float(np.linalg.norm(x - x[:, [1, 2, 0]], axis=-1).mean())
+    period = T.expected_period(model)
+    k = _levels_needed(tmp_path, model)
+    assert edge / 2.0**k <= period / 6.0 < edge / 2.0**(k - 1) and k >= 1
+    assert _coarseness(tmp_path, model, k) is None
+    assert f"add --refine {k}" in _coarseness(tmp_path, model, k - 1)

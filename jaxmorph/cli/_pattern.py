@@ -48,9 +48,10 @@ def register(sub):
                    help="time step (default: 2 for imex, 0.9 x the stability limit for explicit)")
     p.add_argument("--solver", choices=("auto", "klu", "dense", "cg"), default="auto",
                    help="IMEX linear solver (default auto: klu on CPU)")
-    p.add_argument("--refine", type=int, default=0,
-                   help="midpoint subdivisions of the design mesh before the run (default 0: the "
-                   "pattern lives on the design mesh)")
+    p.add_argument("--refine", type=_refine_arg, default="auto",
+                   help="midpoint subdivisions of the design mesh before the run: an integer "
+                   "(0: the pattern lives on the design mesh) or 'auto' (default: the fewest "
+                   "that give ≥ 6 mesh edges per expected stripe period)")
     p.add_argument("--quick", action="store_true",
                    help="study: shorter, coarser tube section (20 mm, 128 around; default 40 mm, "
                    "192 around)")
@@ -73,6 +74,11 @@ def run(args):
         print(json.dumps(table["panels"], indent=2))
         return 0
     turing.check_run_options(fraction=args.fraction, t_max=args.t_max, tol=args.tol, dt=args.dt)
+    if args.refine == "auto":
+        args.refine = _levels_needed(args.target, model)
+        if progress:
+            print(f"jaxmorph pattern: --refine auto: {args.refine} subdivision(s) "
+                  "(≥ 6 edges per stripe period)", file=sys.stderr)
     coarse = _coarseness(args.target, model, args.refine)
     if coarse:
         print(f"jaxmorph pattern: warning: {coarse}", file=sys.stderr)
@@ -92,23 +98,54 @@ def run(args):
     return 0
 
 
-def _coarseness(design_dir, model, refine):
-    """A warning text when the mesh has fewer than 6 edges per expected stripe period."""
+def _refine_arg(v):
+    if v == "auto":
+        return v
+    try:
+        k = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 or 'auto', got {v!r}") from None
+    if k < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 or 'auto', got {v!r}")
+    return k
+
+
+def _edge_and_period(design_dir, model):
+    """`(mean edge (mm), expected stripe period (mm))`, or None when the design is unreadable
+    (make_pattern then reports it)."""
     from .. import turing
 
     try:
         mesh, _, _ = turing.read_design(design_dir)
     except ValueError:
-        return None  # reported by make_pattern
+        return None
     import numpy as np
 
     x = np.asarray(mesh.points)[np.asarray(mesh.triangles)]
-    edge = float(np.linalg.norm(x - x[:, [1, 2, 0]], axis=-1).mean()) / 2.0**refine
-    period = turing.expected_period(model)
+    edge = float(np.linalg.norm(x - x[:, [1, 2, 0]], axis=-1).mean())
+    return edge, turing.expected_period(model)
+
+
+def _levels_needed(design_dir, model):
+    """Midpoint subdivisions for ≥ 6 mesh edges per expected stripe period (0 if unreadable)."""
+    ep = _edge_and_period(design_dir, model)
+    if ep is None:
+        return 0
+    edge, period = ep
+    need = 0
+    while edge / 2.0**need > period / 6.0:
+        need += 1
+    return need
+
+
+def _coarseness(design_dir, model, refine):
+    """A warning text when the mesh has fewer than 6 edges per expected stripe period."""
+    ep = _edge_and_period(design_dir, model)
+    if ep is None:
+        return None  # reported by make_pattern
+    edge, period = ep[0] / 2.0**refine, ep[1]
     if edge > period / 6.0:
-        need = 0
-        while edge / 2.0**need > period / 6.0:
-            need += 1
+        need = _levels_needed(design_dir, model) - refine
         return (f"mesh edges ≈ {edge:.2f} mm for a stripe period ≈ {period:.2f} mm (< 6 edges "
                 f"per period); the pattern will be under-resolved: add --refine {refine + need}")
     return None
