@@ -74,11 +74,8 @@ def run(args):
         print(json.dumps(table["panels"], indent=2))
         return 0
     turing.check_run_options(fraction=args.fraction, t_max=args.t_max, tol=args.tol, dt=args.dt)
-    if args.refine == "auto":
+    if args.refine == "auto":  # the chosen level is in the printed summary ("refine")
         args.refine = _levels_needed(args.target, model)
-        if progress:
-            print(f"jaxmorph pattern: --refine auto: {args.refine} subdivision(s) "
-                  "(≥ 6 edges per stripe period)", file=sys.stderr)
     coarse = _coarseness(args.target, model, args.refine)
     if coarse:
         print(f"jaxmorph pattern: warning: {coarse}", file=sys.stderr)
@@ -87,7 +84,7 @@ def run(args):
                                tol=args.tol, scheme=args.scheme, solver=args.solver, dt=args.dt,
                                progress=progress)
     s5 = meta["s5"]
-    print(json.dumps({"output": args.output, "nodes": meta["nodes"],
+    print(json.dumps({"output": args.output, "refine": args.refine, "nodes": meta["nodes"],
                       "steps": meta["steps"], "converged": meta["time_stepping"]["converged"],
                       "stripe_period_mm": round(s5["stripe_period_mm"], 3),
                       "order_parameter": round(s5["order_parameter"], 4),
