@@ -111,16 +111,13 @@ def _edge_and_period(design_dir, model):
     """`(mean edge (mm), expected stripe period (mm))`, or None when the design is unreadable
     (make_pattern then reports it)."""
     from .. import turing
+    from ..turing._pipeline import _mean_edge
 
     try:
         mesh, _, _ = turing.read_design(design_dir)
     except ValueError:
         return None
-    import numpy as np
-
-    x = np.asarray(mesh.points)[np.asarray(mesh.triangles)]
-    edge = float(np.linalg.norm(x - x[:, [1, 2, 0]], axis=-1).mean())
-    return edge, turing.expected_period(model)
+    return _mean_edge(mesh), turing.expected_period(model)
 
 
 def _levels_needed(design_dir, model):

@@ -210,26 +210,23 @@ def read_design_shape(design_dir):
     for f in ("deformed.vtu", "summary.json", "design.npz"):
         if not (d / f).is_file():
             raise ValueError(f"{d}: not a design directory (no {f}; written by 'jaxmorph design')")
-    m = meshio.read(d / "deformed.vtu")
-    x = np.asarray(m.points, float)
-    X = x - np.asarray(m.point_data["displacement"], float)
     s = json.loads((d / "summary.json").read_text())
     if "bend_angle_deg" not in s:
         raise ValueError(f"{d}/summary.json: no bend_angle_deg (not a tube design)")
     load = s["problem"]["load"]
-    b = load_bundle(d / "design.npz")
-    return (X, x, np.asarray(m.cells_dict["triangle"]), float(s["bend_angle_deg"]),
-            float(load["pressure_kpa"]), float(load["thickness"]), b.mesh,
-            np.asarray(b.fields["fibre"], float))
+    b = load_bundle(d / "design.npz")  # the reference mesh; deformed.vtu the nodes at the load
+    x = np.asarray(meshio.read(d / "deformed.vtu").points, float)
+    return (np.asarray(b.mesh.points, float), x, np.asarray(b.mesh.triangles),
+            float(s["bend_angle_deg"]), float(load["pressure_kpa"]), float(load["thickness"]),
+            b.mesh, np.asarray(b.fields["fibre"], float))
 
 
-def _design_dir_of(meta):
-    """The pattern's design directory when it still exists and holds a tube design."""
+def _pattern_design(meta):
+    """`read_design_shape` of the design the pattern was made from, or None when it no longer
+    exists or is not a tube design."""
     d = ((meta or {}).get("design") or {}).get("directory")
-    if not d or not (Path(d) / "deformed.vtu").is_file() or not (Path(d) / "summary.json").is_file():
-        return None
     try:
-        return Path(d) if "bend_angle_deg" in json.loads((Path(d) / "summary.json").read_text()) else None
+        return read_design_shape(d) if d else None
     except (OSError, ValueError):
         return None
 
@@ -271,8 +268,9 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
             raise ValueError(f"ratio must be > 0, got {ratio}")
         soft = stiff.scaled(1.0 / float(ratio))
     out = Path(out_dir)
-    design_dir = Path(design_dir) if design_dir is not None else _design_dir_of(meta)
-    target = read_design_shape(design_dir) if (match and design_dir is not None) else None
+    target = None
+    if match:
+        target = read_design_shape(design_dir) if design_dir is not None else _pattern_design(meta)
     if match and target is None and progress is not None:
         progress("no tube design to match (the pattern names none that still exists): pass "
                  "design_dir (--design DIR) for the matched-load comparison")
