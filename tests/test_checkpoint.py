@@ -106,6 +106,22 @@ def test_resume_reproduces_iterates_bit_for_bit(tmp_path):
     assert load_metadata(ck)["iteration"] == 12
 
 
+def test_resume_with_a_larger_budget_continues_the_run(tmp_path):
+    # 5 iterations with max_iter 5, then resumed with max_iter 12: the same iterates as one
+    # uninterrupted 12-iteration run, and the history keeps the first 5 records
+    opt = GCMMA()
+    full = run_host(opt, beam, X0, 1.0, 10.0, Stopping(max_iter=12, kkt_tol=0.0))
+    ck = tmp_path / "state.npz"
+    first = run_host(opt, beam, X0, 1.0, 10.0, Stopping(max_iter=5, kkt_tol=0.0),
+                     checkpoint=ck, checkpoint_every=1)
+    assert first.state.history.f.shape == (6,)
+    more = run_host(opt, beam, X0, 1.0, 10.0, Stopping(max_iter=12, kkt_tol=0.0),
+                    checkpoint=ck, checkpoint_every=1, resume=True)
+    assert int(more.iterations) == 12 and more.state.history.f.shape == (13,)
+    assert np.asarray(more.state.x).tobytes() == np.asarray(full.state.x).tobytes()
+    np.testing.assert_array_equal(more.state.history.f, full.state.history.f)
+
+
 def test_resume_rejects_other_problem(tmp_path):
     ck = tmp_path / "state.npz"
     minimize(beam_objective, X0, 1.0, 10.0, constraints=beam_constraint, method="mma",

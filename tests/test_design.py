@@ -122,6 +122,12 @@ def test_resume_equals_uninterrupted(tmp_path):
     a = load_bundle(tmp_path / "full" / "design.npz").fields["a"]
     b = load_bundle(tmp_path / "part" / "design.npz").fields["a"]
     assert np.array_equal(a, b)
+    # a finished 2-iteration run resumed with a budget of 3 (`--max-iter` is not part of the
+    # problem's signature) continues to the uninterrupted run's end
+    short = design.builtin_problem("c-shape", overrides=_over("c-shape", optimiser={"max_iter": 2}))
+    assert design.run_design(short, tmp_path / "short", progress=None, evaluator=ev)["iterations"] == 2
+    longer = design.run_design(p, tmp_path / "short", resume=True, progress=None, evaluator=ev)
+    assert longer["iterations"] == 3 and longer["objective"] == full["objective"]
 
 
 def test_gradient_check_at_a_design_point():

@@ -47,7 +47,11 @@ def register(sub):
     p.add_argument("--dt", type=float, default=None,
                    help="time step (default: 2 for imex, 0.9 x the stability limit for explicit)")
     p.add_argument("--solver", choices=("auto", "klu", "dense", "cg"), default="auto",
-                   help="IMEX linear solver (default auto: klu on CPU)")
+                   help="IMEX linear solver (default auto: klu on CPU; cg with diffrax)")
+    p.add_argument("--integrator", choices=("hand", "diffrax"), default="hand",
+                   help="hand (default: fixed-step IMEX / forward Euler, the faster) or diffrax "
+                   "(KenCarp4 with adaptive steps and a steady-state event for imex, "
+                   "diffrax.Euler for explicit)")
     p.add_argument("--refine", type=_refine_arg, default="auto",
                    help="midpoint subdivisions of the design mesh before the run: an integer "
                    "(0: the pattern lives on the design mesh) or 'auto' (default: the fewest "
@@ -82,7 +86,7 @@ def run(args):
     meta = turing.make_pattern(args.target, args.output, model, refine=args.refine,
                                fraction=args.fraction, seed=args.seed, t_max=args.t_max,
                                tol=args.tol, scheme=args.scheme, solver=args.solver, dt=args.dt,
-                               progress=progress)
+                               progress=progress, integrator=args.integrator)
     s5 = meta["s5"]
     print(json.dumps({"output": args.output, "refine": args.refine, "nodes": meta["nodes"],
                       "steps": meta["steps"], "converged": meta["time_stepping"]["converged"],

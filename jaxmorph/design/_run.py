@@ -273,10 +273,12 @@ def problem_signature(problem: DesignProblem) -> dict:
     """What a checkpoint records of the problem it belongs to: the canonical problem dict
     (`problem.to_dict()`, plus `objective.curve_file_sha256`, the content hash of a target curve
     file), the jaxmorph version, and `hash`, the SHA-256 of both (canonical
-    JSON, sorted keys)."""
+    JSON, sorted keys). The iteration budget `optimiser.max_iter` is left out: a run may be
+    resumed with a larger `--max-iter` to continue it (the optimiser's history grows)."""
     from .. import __version__
 
     d = problem.to_dict()
+    d.get("optimiser", {}).pop("max_iter", None)
     f = d["objective"].get("curve_file")
     if f:  # the target is the file's content, not its name: a changed file is another problem
         try:

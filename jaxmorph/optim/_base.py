@@ -97,6 +97,13 @@ class History(eqx.Module):
         nan = jnp.full((size,), jnp.nan, jnp.float64)
         return History(nan, nan, nan, nan)
 
+    def resized(self, size: int) -> "History":
+        """The same records in buffers of `size` entries (≥ the current size; NaN-padded)."""
+        if size < self.f.shape[0]:
+            raise ValueError(f"History.resized: {size} < {self.f.shape[0]} entries held")
+        pad = lambda b: jnp.concatenate([b, jnp.full((size - b.shape[0],), jnp.nan, b.dtype)])  # noqa: E731
+        return History(pad(self.f), pad(self.violation), pad(self.kkt), pad(self.step))
+
     def record(self, k, f, violation, kkt, step) -> "History":
         if self.f.shape[0] == 0:
             return self

@@ -140,6 +140,16 @@ def _parse_signature(path, sig_json: str) -> dict:
     return sig
 
 
+def saved_leaf_shape(path, key_path: str):
+    """The saved shape (a list) of the leaf at `key_path` (as in `tree_signature`, e.g.
+    `".history.f"`), or None when the checkpoint has no such leaf. Verifies the checksum."""
+    sig = _read(path)[0]
+    for leaf in sig.get("leaves", []):
+        if leaf[0] == key_path:
+            return list(leaf[1])
+    return None
+
+
 def load_metadata(path) -> dict:
     """The metadata dict of a checkpoint (verifies the checksum)."""
     return _read(path)[1]

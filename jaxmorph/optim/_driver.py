@@ -17,7 +17,7 @@ import optax
 from jaxtyping import Array, Bool, Float, Int
 
 from ._base import AbstractOptimiser, Evaluation, OptState, check_bounds
-from ._checkpoint import load_pytree, save_pytree
+from ._checkpoint import load_pytree, save_pytree, saved_leaf_shape
 from ._mma import GCMMA, MMA
 from ._optax import OptaxMethod
 
@@ -112,7 +112,8 @@ def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
     - `checkpoint`: path of the checkpoint file; `checkpoint_every = k > 0` saves the state
       every k iterations and at the end.
     - `resume`: if True and `checkpoint` exists, continue from it (its structure must match
-      this problem's state, else `CheckpointError`).
+      this problem's state, else `CheckpointError`; a larger `stop.max_iter` than the saved
+      run's is allowed: its history buffers grow).
     - `metadata`: JSON-able dict stored in every checkpoint beside the iteration and method
       (e.g. the problem's signature, which `jaxmorph.design.run_design` checks on resume).
     - `step(fun, state)`: the jitted update (default: a module-level `eqx.filter_jit` of
@@ -130,8 +131,14 @@ def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
     hist = stop.max_iter + 1
     state = None
     if resume and checkpoint is not None and Path(checkpoint).is_file():
-        like = eqx.filter_eval_shape(lambda x: opt.init(fun, x, lower, upper, history=hist), x0)
+        # a run may continue with another iteration budget: load the saved history's length,
+        # then grow it (never shrink: the records already made are kept)
+        saved = saved_leaf_shape(checkpoint, ".history.f")
+        size = saved[0] if saved is not None and len(saved) == 1 else hist
+        like = eqx.filter_eval_shape(lambda x: opt.init(fun, x, lower, upper, history=size), x0)
         state, _ = load_pytree(checkpoint, like)
+        if size < hist:
+            state = eqx.tree_at(lambda s: s.history, state, state.history.resized(hist))
     if state is None:
         state = _init_jit(opt, fun, x0, lower, upper, hist)
 

@@ -30,6 +30,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "scheme": (str, "imex", ("imex", "explicit")),
         "dt": ((int, float), None, "positive"),
         "solver": (str, "auto", ("auto", "klu", "dense", "cg")),
+        "integrator": (str, "hand", ("hand", "diffrax")),
         "refine": (int, 0, "n>=0"),
     },
     "verify": {

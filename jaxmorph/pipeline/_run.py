@@ -123,7 +123,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
             turing.make_pattern(out / "design", d, model, refine=p["refine"],
                                 fraction=p["fraction"], seed=p["seed"], t_max=p["t_max"],
                                 t_min=p["t_min"], tol=p["tol"], scheme=p["scheme"],
-                                solver=p["solver"], dt=p["dt"],
+                                solver=p["solver"], dt=p["dt"], integrator=p["integrator"],
                                 progress=None if progress is None else True)
         elif stage == "refine":
             r, v = config.refine, config.verify

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from .. import sensitivity
 from ..materials import NeoHookean
 from ..shell import ShellModel, ShellParams, ShellState
-from ..turing import Kinetics, SurfaceOperator, reaction
+from ..turing import Kinetics, SurfaceOperator, euler_step
 from ..turing._operator import _assemble
 from ._smooth import mixed_law, smooth_phase
 
@@ -98,8 +98,7 @@ class PatternForward(eqx.Module):
 
         @jax.checkpoint
         def step(x, _):
-            ru, rv = reaction(self.kinetics, x[0], x[1])
-            return x + self.dt * (op.diffusion_rate(x) + jnp.stack([ru, rv])), None
+            return euler_step(x, op, self.kinetics, self.dt), None
 
         x, _ = jax.lax.scan(step, self.x0, None, length=self.n_steps)
         return eqx.error_if(x, ~jnp.all(jnp.isfinite(x)), "refine: the reaction–diffusion "

@@ -34,8 +34,8 @@ from .. import io, linalg, materials, optim, sensitivity, shell, tube
 from ..design import CentrelineTarget, helmholtz_filter, problem_from_dict, section_targets
 from ..design import DesignProblem
 from ..mesh import TriMesh, node_normals
-from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metadata, reaction,
-                      simulate, surface_operator, threshold, write_pattern)
+from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metadata,
+                      simulate, steady_residual, surface_operator, threshold, write_pattern)
 from ..turing._pipeline import pattern_from_state
 from ..turing._operator import _ell_layout
 from ..verify import read_pattern, two_phase
@@ -226,10 +226,9 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     x = relaxed(fwd, z)
     fib = np.asarray(fwd.fibres(z))
     op = surface_operator(mesh, fib, model)  # the refined field's operator, as the pattern stage
-    rate = op.diffusion_rate(x) + jnp.stack(reaction(model.kinetics, x[0], x[1]))
     res = RDResult(U=np.asarray(x[0]), V=np.asarray(x[1]), t=float(t_relax),
                    steps=fwd.n_steps, dt=float(fwd.dt), scheme="explicit", solver=None,
-                   residual=float(jnp.max(jnp.abs(rate))), converged=False, diverged=False)
+                   residual=float(steady_residual(op, model.kinetics, x)), converged=False, diverged=False)
     run = pattern_from_state(mesh, fib, op, res, model, fraction)
     after, _ = printed_error(fwd, np.asarray(run["thresholded"].phase), tip)
     say(f"printed pattern after:  J {after['J']:.4f}, centreline RMS {after['rms_mm']:.3f} mm, "

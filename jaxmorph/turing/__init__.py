@@ -13,8 +13,14 @@ default, `"literal"` as printed), `TuringModel`; `reaction`, `jacobian`, `homoge
 `SurfaceOperator` (lumped-mass P1 on any triangle surface, open or closed); `periodic_grid`,
 `grid_operator` (the same matrix as a stencil); `max_eigenvalue`, `gershgorin_bound`,
 `critical_time_step`, `stable_time_step`; `initial_state` (seeded noise);
-`simulate(op, kinetics, scheme="imex"|"explicit", ...)` -> `RDResult` (lax.scan chunks,
-progress, steady-state detection; IMEX solvers klu / dense / cg).
+`simulate(op, kinetics, scheme="imex"|"explicit", integrator="hand"|"diffrax", ...)` ->
+`RDResult` (hand: lax.scan chunks, progress, steady-state detection, IMEX solvers klu / dense /
+cg; diffrax: `diffrax.Euler` at the same fixed step or `diffrax.KenCarp4` with adaptive steps
+and a steady-state event, `_diffrax`); `imex_factory` (the `(M + dt K)` solvers).
+
+**Dynamics** (`_dynamics`, pure and jittable; the one definition every integrator and `refine`
+uses): `vector_field(t, x, (op, kinetics))` (diffrax's signature), `reaction_rate`,
+`diffusion_rate`, `steady_residual` (max |ẋ|), `euler_step`, `imex_step`.
 
 **Pattern → materials, S5** (`_pattern`): `threshold` -> `Thresholded` (level, per-element
 stiff fraction and phase hitting the target area), `isolines`, `segment_angles`,
@@ -29,7 +35,10 @@ numbers: homogeneous state, period, alignment, connectivity incl. spanning share
 """
 
 from ._design import DESIGN_FILE, helical_fibres, read_design, subdivide, write_design
-from ._integrate import RDResult, critical_time_step, initial_state, simulate, stable_time_step
+from ._dynamics import (diffusion_rate, euler_step, imex_step, reaction_rate, steady_residual,
+                        vector_field)
+from ._integrate import (INTEGRATORS, RDResult, critical_time_step, imex_factory, initial_state,
+                         simulate, stable_time_step)
 from ._model import (
     READINGS,
     Diffusion,
@@ -84,7 +93,9 @@ from ._pipeline import (
 
 __all__ = [
     "DESIGN_FILE", "helical_fibres", "read_design", "subdivide", "write_design",
-    "RDResult", "critical_time_step", "initial_state", "simulate", "stable_time_step",
+    "diffusion_rate", "euler_step", "imex_step", "reaction_rate", "steady_residual",
+    "vector_field", "INTEGRATORS", "RDResult", "critical_time_step", "imex_factory",
+    "initial_state", "simulate", "stable_time_step",
     "READINGS", "Diffusion", "Kinetics", "TuringModel", "diffusion_tensor", "growth_rate",
     "homogeneous_state", "jacobian", "linear_stability", "reaction", "tangent_orientation",
     "GridOperator", "PeriodicGrid", "SurfaceOperator", "element_geometry", "gershgorin_bound",

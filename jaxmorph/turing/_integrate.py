@@ -27,10 +27,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._dynamics import euler_step, imex_step
 from ._model import Kinetics, homogeneous_state, reaction
 from ._operator import GridOperator, SurfaceOperator, max_eigenvalue, to_dense_stiffness
 
 SCHEMES = ("explicit", "imex")
+INTEGRATORS = ("hand", "diffrax")
 SOLVERS = ("auto", "dense", "klu", "cg")
 DENSE_MAX_NODES = 3000
 
@@ -113,25 +115,21 @@ class _KLUSolve(eqx.Module):
         return klujax.solve_with_numeric(self.numeric, b, self.symbolic)
 
 
-def _imex_solver(op: SurfaceOperator, dt, kind):
-    n = op.n_nodes
-    if not isinstance(op, SurfaceOperator) and kind != "cg":
-        kind = "cg"  # a GridOperator has no assembled matrix to factorise
-    if kind == "auto":
-        if jax.default_backend() == "cpu" and _have_klujax():
-            kind = "klu"
-        else:
-            kind = "dense" if n <= DENSE_MAX_NODES else "cg"
-    if kind == "dense":
-        A = jnp.eye(n)[None] * op.mass[None, :, None] + dt * to_dense_stiffness(op)
-        return _DenseSolve(jnp.linalg.cholesky(A)), kind
-    if kind == "cg":
-        return _CGSolve(jnp.asarray(dt, dtype=jnp.float64)), kind
-    if kind == "klu":
-        if not _have_klujax():
-            raise ValueError("solver 'klu' needs klujax (pip install jaxmorph[sparse])")
+class _KLUPattern(eqx.Module):
+    """The sparsity of `M + dt K_s` (both species) in klujax's row-sorted COO, analysed once;
+    `factor(dt)` (jittable) gives the `_KLUSolve` for any `dt`."""
+
+    rows: jax.Array
+    cols: jax.Array
+    stiff: jax.Array  # (2, nnz) K_s entries
+    mass: jax.Array  # (nnz,) M entries (0 off the diagonal)
+    symbolic: object
+
+    @classmethod
+    def of(cls, op: SurfaceOperator):
         import klujax  # lazy: importing it pins JAX to the CPU (engineering notes)
 
+        n = op.n_nodes
         nbr = np.asarray(op.nbr)  # (K, N)
         width = nbr.shape[0]
         # Padding slots repeat the row's own node with coefficient 0: keep the first self entry.
@@ -140,15 +138,67 @@ def _imex_solver(op: SurfaceOperator, dt, kind):
         keep = keep.reshape(-1)
         r = np.tile(np.arange(n), width)[keep]
         c = nbr.reshape(-1)[keep]
-        values = dt * np.asarray(op.stiff).reshape(2, -1)[:, keep]
-        values[:, r == c] += np.asarray(op.mass)[r[r == c]]
+        stiff = np.asarray(op.stiff).reshape(2, -1)[:, keep]
+        mass = np.where(r == c, np.asarray(op.mass)[r], 0.0)
         order = np.lexsort((c, r))  # row-major order (klujax's conversion expects sorted COO)
-        r, c, values = r[order], c[order], values[:, order]
-        r_j, c_j = jnp.asarray(r, dtype=jnp.int32), jnp.asarray(c, dtype=jnp.int32)
-        sym = klujax.analyze(r_j, c_j, n)
-        num = klujax.factor(r_j, c_j, jnp.asarray(values), sym)
-        return _KLUSolve(num, sym), kind
-    raise ValueError(f"solver must be one of {SOLVERS}, got {kind!r}")
+        r_j = jnp.asarray(r[order], dtype=jnp.int32)
+        c_j = jnp.asarray(c[order], dtype=jnp.int32)
+        return cls(r_j, c_j, jnp.asarray(stiff[:, order]), jnp.asarray(mass[order]),
+                   klujax.analyze(r_j, c_j, n))
+
+    def factor(self, dt) -> _KLUSolve:
+        import klujax
+
+        values = self.mass[None, :] + dt * self.stiff
+        return _KLUSolve(klujax.factor(self.rows, self.cols, values, self.symbolic),
+                         self.symbolic)
+
+
+class _DenseFactory(eqx.Module):
+    mass: jax.Array
+    stiff: jax.Array  # (2, N, N)
+
+    def factor(self, dt) -> _DenseSolve:
+        n = self.mass.shape[0]
+        A = jnp.eye(n)[None] * self.mass[None, :, None] + dt * self.stiff
+        return _DenseSolve(jnp.linalg.cholesky(A))
+
+
+class _CGFactory(eqx.Module):
+    def factor(self, dt) -> _CGSolve:
+        return _CGSolve(jnp.asarray(dt, dtype=jnp.float64))
+
+
+def imex_factory(op: SurfaceOperator, kind="auto"):
+    """`(factory, kind)`: `factory.factor(dt)` (jittable) returns the solver of
+    `(M + dt K_s) y = b` for both species, called as `solve(op, b, guess)`.
+
+    `kind`: `"klu"` (klujax sparse LU, pattern analysed here once, numeric factorisation per
+    `dt`), `"dense"` (Cholesky), `"cg"` (Jacobi-preconditioned conjugate gradients,
+    matrix-free) or `"auto"` (klu on CPU when klujax is installed, else dense up to
+    `DENSE_MAX_NODES` nodes, else cg). A `GridOperator` has no assembled matrix: always cg."""
+    n = op.n_nodes
+    if kind not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {kind!r}")
+    if not isinstance(op, SurfaceOperator) and kind != "cg":
+        kind = "cg"  # a GridOperator has no assembled matrix to factorise
+    if kind == "auto":
+        if jax.default_backend() == "cpu" and _have_klujax():
+            kind = "klu"
+        else:
+            kind = "dense" if n <= DENSE_MAX_NODES else "cg"
+    if kind == "dense":
+        return _DenseFactory(op.mass, to_dense_stiffness(op)), kind
+    if kind == "cg":
+        return _CGFactory(), kind
+    if not _have_klujax():
+        raise ValueError("solver 'klu' needs klujax (pip install jaxmorph[sparse])")
+    return _KLUPattern.of(op), kind
+
+
+def _imex_solver(op: SurfaceOperator, dt, kind):
+    factory, kind = imex_factory(op, kind)
+    return factory.factor(dt), kind
 
 
 def _have_klujax():
@@ -225,9 +275,7 @@ def _grid_explicit_chunk(x, op: GridOperator, kin, dt, length_marker):
 @jax.jit
 def _explicit_chunk(x, op, kin, dt, length_marker):
     def step(x, _):
-        ru, rv = reaction(kin, x[0], x[1])
-        x_new = x + dt * (op.diffusion_rate(x) + jnp.stack([ru, rv]))
-        return x_new, None
+        return euler_step(x, op, kin, dt), None
 
     x_prev, _ = jax.lax.scan(step, x, None, length=length_marker.shape[0] - 1)
     x_new, _ = step(x_prev, None)
@@ -237,9 +285,7 @@ def _explicit_chunk(x, op, kin, dt, length_marker):
 @jax.jit
 def _imex_chunk(x, op, kin, dt, solve, length_marker):
     def step(x, _):
-        ru, rv = reaction(kin, x[0], x[1])
-        pred = x + dt * jnp.stack([ru, rv])
-        return solve(op, op.mass * pred, pred), None
+        return imex_step(x, op, kin, dt, solve), None
 
     x_prev, _ = jax.lax.scan(step, x, None, length=length_marker.shape[0] - 1)
     x_new, _ = step(x_prev, None)
@@ -251,7 +297,8 @@ class RDResult:
     """Result of `simulate`: final `U`, `V` `(N,)`, time `t`, `steps`, step `dt`, `scheme`,
     `solver`, last `residual` (max |dx/dt| over nodes and species), `converged` (residual below
     `tol`), `diverged` (non-finite or exploding state), `history` [(t, residual, wall s)],
-    `seconds` (wall time)."""
+    `seconds` (wall time), `integrator` (`"hand"` or `"diffrax"`), `rejected` (diffrax's
+    rejected adaptive steps; 0 otherwise)."""
 
     U: np.ndarray
     V: np.ndarray
@@ -265,16 +312,19 @@ class RDResult:
     diverged: bool
     history: list = field(default_factory=list)
     seconds: float = 0.0
+    integrator: str = "hand"
+    rejected: int = 0
 
     def summary(self):
         return {"t": self.t, "steps": self.steps, "dt": self.dt, "scheme": self.scheme,
+                "integrator": self.integrator, "rejected": self.rejected,
                 "solver": self.solver, "residual": self.residual, "converged": self.converged,
                 "diverged": self.diverged, "seconds": round(self.seconds, 3)}
 
 
 def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, scheme="imex",
              dt=None, t_max=5000.0, chunk=200, tol=1e-5, t_min=0.0, solver="auto", seed=0,
-             amplitude=0.01, progress=None, blowup=1e6) -> RDResult:
+             amplitude=0.01, progress=None, blowup=1e6, integrator="hand") -> RDResult:
     """Integrate from `x0` `(2, N)` (default: `initial_state(seed, amplitude)`) to a steady state.
 
     **Arguments:**
@@ -287,9 +337,17 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
     - `solver`: IMEX linear solver (`"auto"`, `"dense"`, `"klu"`, `"cg"`).
     - `progress`: `None`, `True` (print a line per ~5 s) or a callable `f(t, residual, wall_s)`.
     - `blowup`: |x| beyond this (or a non-finite value) marks the run as diverged and stops it.
+    - `integrator`: `"hand"` (default: the fixed-step `lax.scan` steppers of this module) or
+      `"diffrax"` (`diffrax.diffeqsolve`, `_diffrax`): `"explicit"` runs `diffrax.Euler` at the
+      same fixed `dt`; `"imex"` runs `diffrax.KenCarp4` with adaptive steps from `dt` and a
+      steady-state event (`tol`, `t_min` as here; `chunk × dt` model time per compiled call).
+      The hand-written IMEX stepper is the faster to a steady state on CPU (measured:
+      `benchmarks/README.md`, "diffrax"), hence the default.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
     if int(chunk) != chunk or chunk < 1:
         raise ValueError(f"chunk must be an integer ≥ 1, got {chunk!r}")
     if not t_max > 0:
@@ -303,10 +361,6 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt!r}")
     dt = float(dt)
-    n_total = int(np.ceil(t_max / dt - 1e-9))
-    used_solver = None
-    if scheme == "imex":
-        solve, used_solver = _imex_solver(op, dt, solver)
     if progress is True:
         last = [0.0]
 
@@ -315,6 +369,24 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
                 last[0] = wall
                 print(f"  RD t = {t:9.1f}  max|dx/dt| = {res:9.3e}  ({wall:6.1f} s)", flush=True)
 
+    if integrator == "diffrax":
+        if isinstance(op, GridOperator):
+            raise ValueError("integrator 'diffrax' runs on a SurfaceOperator; a GridOperator "
+                             "uses the hand-written stepper (integrator='hand')")
+        from ._diffrax import integrate
+
+        r = integrate(op, kinetics, x, scheme=scheme, dt=dt, t_max=float(t_max),
+                      chunk=int(chunk), tol=float(tol), t_min=float(t_min), solver=solver,
+                      progress=progress, blowup=blowup)
+        return RDResult(U=r["x"][0], V=r["x"][1], t=r["t"], steps=r["steps"], dt=dt,
+                        scheme=scheme, solver=r["solver"], residual=r["residual"],
+                        converged=r["converged"], diverged=r["diverged"],
+                        history=r["history"], seconds=r["seconds"], integrator="diffrax",
+                        rejected=r["rejected"])
+    n_total = int(np.ceil(t_max / dt - 1e-9))
+    used_solver = None
+    if scheme == "imex":
+        solve, used_solver = _imex_solver(op, dt, solver)
     t0 = time.perf_counter()
     steps, history, res, converged, diverged = 0, [], np.inf, False, False
     prev = np.inf

@@ -125,11 +125,12 @@ def check_refine_size(n_nodes: int, n_triangles: int, refine: int, memory: int |
 
 def run_pattern(mesh: TriMesh, fibre, model: TuringModel = TuringModel(), *, fraction=0.5, seed=0,
                 amplitude=0.01, t_max=5000.0, t_min=1000.0, tol=1e-5, scheme="imex", dt=None,
-                solver="auto", progress=None, chunk=200):
+                solver="auto", progress=None, chunk=200, integrator="hand"):
     """Mesh + fibre field -> steady pattern, thresholded phases and S5 statistics (no files).
 
     `dt` defaults to `IMEX_DT` = 2 for the IMEX scheme (the steady state does not depend on
-    it) and to the stability limit for the explicit one. `t_min` (default 1000 model time units, ≈ 18 e-folds of the fastest linear mode): no
+    it) and to the stability limit for the explicit one. `integrator`: `"hand"` (default) or
+    `"diffrax"` (`simulate`). `t_min` (default 1000 model time units, ≈ 18 e-folds of the fastest linear mode): no
     steady-state stop before it, because the initial noise first decays (a small, shrinking
     rate) before the Turing modes have grown.
 
@@ -142,7 +143,8 @@ def run_pattern(mesh: TriMesh, fibre, model: TuringModel = TuringModel(), *, fra
         dt = IMEX_DT
     res = simulate(op, model.kinetics, scheme=scheme, dt=dt, t_max=t_max, t_min=t_min, tol=tol,
                    seed=seed,
-                   amplitude=amplitude, solver=solver, progress=progress, chunk=chunk)
+                   amplitude=amplitude, solver=solver, progress=progress, chunk=chunk,
+                   integrator=integrator)
     if res.diverged:
         raise ValueError(f"the reaction–diffusion run diverged at t = {res.t} (dt = {res.dt}); "
                          f"use scheme='imex' or a smaller dt")
