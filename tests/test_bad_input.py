@@ -9,7 +9,6 @@ iterations) is run once per module and copied for each case that needs a checkpo
 
 import json
 import os
-import re
 import shutil
 import time
 from pathlib import Path

@@ -25,7 +25,7 @@ def test_cheap_check_saves_one_factorisation_per_increment_and_changes_nothing_e
                         cheap_check=cheap)
         assert r.converged
         runs[cheap] = (r, solver.stats["factor"], solver.stats["solve"])
-    (off, f_off, s_off), (on, f_on, s_on) = runs[False], runs[True]
+    (off, f_off, _), (on, f_on, s_on) = runs[False], runs[True]
     n_inc = len(on.history)
     assert on.iterations == off.iterations and n_inc == 5
     # every increment's last iterate was accepted by the check: no tangent there, and the

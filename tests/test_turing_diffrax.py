@@ -1,7 +1,6 @@
 """Reaction–diffusion through diffrax (`simulate(..., integrator="diffrax")`) against the
 hand-written steppers, and the linear-stage root finder of the IMEX (KenCarp4) path."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx

@@ -17,7 +17,6 @@ autodiff), box bounds, and — for the paper's tensor variables — the constrai
 import abc
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 

@@ -327,7 +327,7 @@ def check_checkpoint_problem(ckpt, problem: DesignProblem, force: bool = False) 
         return []
     if isinstance(saved, dict):
         diffs = signature_differences(saved, current) or ["(same fields, different hash)"]
-        what = (f"belongs to a different problem; differing fields: " + "; ".join(diffs[:8])
+        what = ("belongs to a different problem; differing fields: " + "; ".join(diffs[:8])
                 + (f"; and {len(diffs) - 8} more" if len(diffs) > 8 else ""))
     else:
         diffs = ["no problem signature"]

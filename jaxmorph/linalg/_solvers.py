@@ -15,8 +15,6 @@ solves.
 import abc
 
 import equinox as eqx
-import jax
-import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
 from ._pattern import SparsityPattern, to_dense

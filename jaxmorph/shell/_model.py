@@ -297,7 +297,6 @@ class ShellModel(eqx.Module):
                 for i in idx:
                     sym_lists[i].append(bc.symmetry_axis)
         # Directors at symmetry nodes lie in the plane(s); align t1 with the first plane normal.
-        X = np.asarray(mesh.points)
         V = np.asarray(node_normals(mesh))
         for i, axes in enumerate(sym_lists):
             if axes:

@@ -30,7 +30,6 @@ Netting analysis (fibres carry everything, matrix nothing) gives the limit: fibr
   between 45° and 60° and vanishes at 0° and 90°.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
