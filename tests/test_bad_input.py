@@ -28,11 +28,14 @@ n_circ = 6
 [newton]
 n_steps = 3
 [optimiser]
+method = "mma"
 max_iter = 2
 checkpoint_every = 1
 """
+# MMA (one evaluation per iteration), not the c-shape case's GCMMA: these tests exercise the
+# run's bookkeeping, not the optimiser
 TINY_DICT = {"geometry": {"length": 24.0, "radius": 4.0, "n_circ": 6}, "newton": {"n_steps": 3},
-             "optimiser": {"max_iter": 2, "checkpoint_every": 1}}
+             "optimiser": {"method": "mma", "max_iter": 2, "checkpoint_every": 1}}
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ REDUCTION = {"c-shape": 1.4, "s-shape": 2.0, "c-shape-3d": 1.5, "ring-saddle": 1
 def _over(case, **extra):
     base = TINY_RING if case == "ring-saddle" else TINY_TUBE
     d = {k: dict(v) for k, v in base.items()}
-    d["optimiser"] = {"max_iter": ITERS, "checkpoint_every": 1}
+    d["optimiser"] = {"method": "mma", "max_iter": ITERS, "checkpoint_every": 1}
     for sec, vals in extra.items():
         d.setdefault(sec, {}).update(vals)
     return d

@@ -359,10 +359,14 @@ BUILTIN_CASES: dict[str, dict] = {
                 # a 20° tip error costs less than 1.5 mm of tip position. The wall's quads are
                 # cut along alternating diagonals: the uniform cut is handed and bends the tube
                 # out of its plane (`mesh.closed_tube`); measured 55.5° against 47.8°.
+                # GCMMA: MMA ends in a two-cycle (J 9.87 <-> 11.77 at n_circ 12), GCMMA's
+                # conservative steps descend monotonically: 59.4°, RMS 0.47 mm in 200
+                # iterations (benchmarks/README.md, "Issue 14 item 2").
                 "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
                 "load": {"pressure_kpa": 60.0},
                 "objective": {"kind": "centreline", "curve": "arc", "angle_deg": 60.0,
-                              "weight_tangent": 10.0}},
+                              "weight_tangent": 10.0},
+                "optimiser": {"method": "gcmma", "max_iter": 200}},
     "s-shape": {"name": "s-shape", "description": "tube bending into an S: two opposite arcs",
                 "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0}},
     "c-shape-3d": {"name": "c-shape-3d",
@@ -379,8 +383,11 @@ BUILTIN_CASES: dict[str, dict] = {
 QUICK = {"geometry": {"length": 40.0, "radius": 5.0, "n_circ": 8, "n_major": 16, "n_minor": 6,
                       "minor_radius": 5.0, "major_radius": 25.0},
          "optimiser": {"max_iter": 6}, "newton": {"n_steps": 3}}
-# the demo's case runs until MMA settles (≈ 0.8 s per iteration on 170 nodes)
-QUICK_CASE = {"c-shape": {"optimiser": {"max_iter": 60}, "newton": {"n_steps": 4}}}
+# the demo's case: 60 MMA iterations (≈ 0.8 s each on 170 nodes). MMA, not the case's GCMMA:
+# within 60 iterations MMA gets further (55.5° against GCMMA's 43.2°, measured), GCMMA's
+# monotone descent pays off only over the full case's 200.
+QUICK_CASE = {"c-shape": {"optimiser": {"method": "mma", "max_iter": 60},
+                          "newton": {"n_steps": 4}}}
 
 
 def builtin_problem(name: str, quick: bool = False, overrides: dict | None = None) -> DesignProblem:
