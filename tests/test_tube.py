@@ -165,3 +165,25 @@ def test_one_definition_in_the_package():
                                                  text)]
     assert {r for r, _ in defs} == {"tube/_tube.py"}, defs
     assert not private, private
+
+
+def test_the_two_halves_are_measured_apart(m):
+    # the whole tube tilted by 25°, its upper half (z > L/2) by a further 40° about the
+    # mid-length section's centre: first half 25°, second half 40°, tip 65° — and an S (the
+    # upper half tilted back by 50°) gives 25° and 50° with a tip of 25°
+    X = np.asarray(m.points)
+    sec = tube.sections(m)
+    L = float(sec.s[-1])
+    mid = tube.section_ring(X, sec, L / 2)
+    assert np.allclose(X[mid, 2], L / 2) and len(mid) == 6
+    tip = tube.tip_ring(m)
+    upper = X[:, 2] > L / 2 + 1e-9  # the mid-length ring itself stays with the lower half
+    for second, tip_deg in ((40.0, 65.0), (-50.0, 25.0)):
+        x = X.copy()
+        x[upper] = _rotate(X[upper], second, pivot=(0.0, 0.0, L / 2))
+        x = _rotate(x, 25.0)
+        x = jnp.asarray(x)
+        assert float(tube.bend_angle(x, jnp.asarray(X), mid)) == pytest.approx(25.0, abs=1e-9)
+        assert float(tube.bend_angle(x, jnp.asarray(X), tip, base_ring=mid)) == pytest.approx(
+            abs(second), abs=1e-9)
+        assert float(tube.bend_angle(x, jnp.asarray(X), tip)) == pytest.approx(tip_deg, abs=1e-9)

@@ -545,6 +545,12 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         measures["initial_bend_angle_deg"] = float(tb.bend_angle(st0.x, X))
         measures["twist_angle_deg"] = float(tb.twist_angle(st.x, X))
         sec = ev.built.sections
+        # the two halves apart (an S's opposite arcs, a 3-D C's two planes): base -> mid-length
+        # section, mid-length section -> tip (S8's angle, from the mid section instead of the base)
+        mid = tube.section_ring(m.points, sec, float(sec.s[-1]) / 2)
+        measures["bend_first_half_deg"] = float(tube.bend_angle(st.x, X, mid))
+        measures["bend_second_half_deg"] = float(tube.bend_angle(st.x, X, tb.tip_ring,
+                                                                 base_ring=mid))
         c = np.asarray(sec.centroids(st.x))
         measures["tip_centroid_mm"] = c[-1].tolist()
         t = c[-1] - c[-2]  # the centreline's last segment: the bend of the axis itself

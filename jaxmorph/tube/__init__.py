@@ -10,7 +10,8 @@ cross-sections, and THE bend angle (seed S8) and twist angle of the tip section.
   open cylinder).
 - `tip_ring`, `base_ring`, `order_ring`: the wall's end rings in loop order (counter-clockwise
   about +z).
-- `sections` -> `Sections` (`weights (K, N)`, reference arc lengths `s (K,)`, `centroids(x)`).
+- `sections` -> `Sections` (`weights (K, N)`, reference arc lengths `s (K,)`, `centroids(x)`);
+  `section_ring(X, sections, s)`: the ordered ring of the section nearest arc length `s`.
 - `bend_angle`, `twist_angle`, `section_normal`, `angle_between`: the measures (pure JAX).
 - `Tube`: all of the above for one mesh, as a pytree.
 
@@ -18,8 +19,10 @@ Units: mm; angles in degrees (`degrees=False`: rad).
 """
 
 from ._tube import (Sections, Tube, angle_between, base_ring, bend_angle, boundary_conditions,
-                    clamped_nodes, order_ring, section_normal, sections, tip_ring, twist_angle)
+                    clamped_nodes, order_ring, section_normal, section_ring, sections, tip_ring,
+                    twist_angle)
 
 __all__ = ["Sections", "Tube", "angle_between", "base_ring", "bend_angle",
-           "boundary_conditions", "clamped_nodes", "order_ring", "section_normal", "sections",
+           "boundary_conditions", "clamped_nodes", "order_ring", "section_normal", "section_ring",
+           "sections",
            "tip_ring", "twist_angle"]

@@ -125,6 +125,16 @@ def sections(mesh: TriMesh) -> Sections:
     return Sections(jnp.asarray(W), jnp.asarray(levels - levels[0]))
 
 
+def section_ring(points, sections: Sections, s) -> np.ndarray:
+    """`(n,)` node ring of the section nearest the reference arc length `s` (mm), ordered as
+    `order_ring` (host, NumPy). With `bend_angle(x, x0, section_ring(X, sec, L / 2))` and
+    `bend_angle(x, x0, tip, base_ring=section_ring(...))` the two halves of an S or a 3-D C are
+    measured apart (`jaxmorph design`'s summary: `bend_first_half_deg`,
+    `bend_second_half_deg`)."""
+    k = int(np.argmin(np.abs(np.asarray(sections.s) - float(s))))
+    return order_ring(points, np.flatnonzero(np.asarray(sections.weights[k])))
+
+
 def section_normal(x, ring):
     """Unit normal `(3,)` of the closed loop through `x[ring]` (in order around the loop):
     Newell's vector area `½ Σ pᵢ × pᵢ₊₁` of the centred points, normalised. Differentiable."""
