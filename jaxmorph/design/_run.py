@@ -547,7 +547,8 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         sec = ev.built.sections
         # the two halves apart (an S's opposite arcs, a 3-D C's two planes): base -> mid-length
         # section, mid-length section -> tip (S8's angle, from the mid section instead of the base)
-        mid = tube.section_ring(m.points, sec, float(sec.s[-1]) / 2)
+        wall = tube.sections(m)
+        mid = tube.section_ring(m.points, wall, float(wall.s[-1]) / 2)
         measures["bend_first_half_deg"] = float(tube.bend_angle(st.x, X, mid))
         measures["bend_second_half_deg"] = float(tube.bend_angle(st.x, X, tb.tip_ring,
                                                                  base_ring=mid))
