@@ -33,10 +33,15 @@ def tiny():
     return m, t, jnp.asarray(X), jnp.asarray(x), curve
 
 
+def _rings(X, W):
+    return np.stack([tube.order_ring(X, np.flatnonzero(row)) for row in W[1:]])
+
+
 def _objectives(t, X, curve):
     W = np.asarray(t.sections.weights)
     ring = np.asarray(t.tip_ring)
     return {
+        "sections": design.SectionTangents(_rings(X, W), W, curve, R),
         "curve": design.CurveDistance(W, curve),
         "tip": design.TipPosition(W[-1], curve[-1]),
         "tangent": design.TipTangent(ring, curve[-1] - curve[-2], R),
@@ -48,7 +53,8 @@ def _objectives(t, X, curve):
     }
 
 
-@pytest.mark.parametrize("name", ["curve", "tip", "tangent", "length", "twist", "sum"])
+@pytest.mark.parametrize("name", ["curve", "tip", "tangent", "length", "twist", "sections",
+                                  "sum"])
 def test_gradient_of_each_objective_matches_finite_differences(tiny, name):
     m, t, X, x, curve = tiny
     J = _objectives(t, X, curve)[name]
@@ -101,6 +107,20 @@ def test_objectives_have_their_closed_forms(tiny):
                                                      for k, w in zip(s.names, s.weights)))
     with pytest.raises(ValueError, match="zero"):
         design.WeightedSum({"tip": o["tip"]}, {"tip": 0.0})
+    # sections: 0 on the straight target; the whole tube tilted rigidly by δ about its base:
+    # every section by δ, ℓ² (1 − cos δ); a pure sideways shear (sections stay horizontal while
+    # the centroids follow a slanted line) costs the slant angle, while `curve` is zero
+    assert abs(float(o["sections"](st, None))) < 1e-20
+    xr = Rotation.from_euler("y", 25.0, degrees=True).apply(Xn)
+    assert float(o["sections"](shell.ShellState(x=jnp.asarray(xr), triads=triads), None)) == \
+        pytest.approx(R ** 2 * (1 - np.cos(np.radians(25.0))))
+    slant = np.linspace([0.0, 0, 0], [0.2 * L, 0, L], 9)
+    xsh = Xn + np.outer(Xn[:, 2] / L, [0.2 * L, 0, 0])
+    o2 = _objectives(t, X, slant)
+    st_sh = shell.ShellState(x=jnp.asarray(xsh), triads=triads)
+    assert float(o2["curve"](st_sh, None)) < 1e-20
+    np.testing.assert_allclose(o2["sections"].angles(st_sh.x), np.degrees(np.arctan(0.2)),
+                               rtol=1e-12)
 
 
 def _write(path, text):

@@ -4,7 +4,8 @@ Objectives `J(state, params)`: `NodeDisplacement`, `NodeDistance`, `TargetPositi
 `EnclosedVolume`, `TargetDisplacements` (selected components), `CentrelineTarget` (a tube's
 cross-section centroids against a target curve at their reference arc lengths), `Scaled`; the
 tube's shape score free of reference arc length, `tube_shape_objective` = `WeightedSum` of
-`CurveDistance` (sections to the target curve), `TipPosition`, `TipTangent`, `LengthChange`
+`CurveDistance` (sections to the target curve), `TipPosition`, `TipTangent`, `SectionTangents`
+(every section's normal against the curve's tangent), `LengthChange`
 (and `TipTwist`), all mm². Target curves: `read_curve(csv, units)`, `prepare_curve` (resample by
 arc length, align to the clamped base, scale to the tube length), `target_curve(objective,
 length)`.
@@ -30,7 +31,8 @@ from ._filter import HelmholtzFilter, helmholtz_filter
 from ._curves import prepare_curve, read_curve
 from ._objectives import (CentrelineTarget, CurveDistance, EnclosedVolume, LengthChange,
                           NodeDisplacement, NodeDistance, Scaled, TargetDisplacements,
-                          TargetPositions, TipPosition, TipTangent, TipTwist, WeightedSum,
+                          SectionTangents, TargetPositions, TipPosition, TipTangent, TipTwist,
+                          WeightedSum,
                           tube_shape_objective)
 from ._orientation import (
     PARAMETERISATIONS,
@@ -52,7 +54,7 @@ from ..tube import bend_angle, twist_angle  # the one definition (jaxmorph.tube)
 
 __all__ = ["EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",
-           "TipTangent", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
+           "TipTangent", "SectionTangents", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
            "read_curve", "prepare_curve", "target_curve", "section_targets",
            "PARAMETERISATIONS", "AbstractOrientation", "Angle", "DoubleAngle", "InPlaneVector",
            "TensorComponents", "orientation", "rank_one_defect", "HelmholtzFilter",

@@ -255,6 +255,52 @@ class TipTangent(eqx.Module):
         return 0.5 * self.scale ** 2 * jnp.sum(r * r)
 
 
+class SectionTangents(eqx.Module):
+    """Direction mismatch of the sections along the tube (mm²): `½ ℓ² mean_k |n_k − t̂_k|²` =
+    `ℓ² mean_k (1 − cos δ_k)` over the wall's sections but the clamped base, `n_k` the deformed
+    section's normal (`jaxmorph.tube.section_normal` of its ordered ring), `t̂_k` the unit
+    tangent of the target curve's segment nearest the section's deformed centroid (the choice
+    of segment is piecewise constant and not differentiated), `ℓ` `scale` (mm, the radius).
+
+    The centreline terms alone let a tube reach an S by shearing: on the default S (80 × 5 mm,
+    60 kPa) GCMMA matched the centreline to 0.53 mm RMS while the mid-length section turned by
+    7.7° instead of 30° (benchmarks/README.md). This term asks every section to stay normal to
+    the curve, i.e. to bend.
+
+    **Fields:** `rings` `(K − 1, n)` ordered section rings, `weights` `(K, N)` centroid weights,
+    `curve` `(M, 3)`, `scale`."""
+
+    rings: jax.Array
+    weights: jax.Array
+    curve: jax.Array
+    scale: float
+
+    def __init__(self, rings, weights, curve, scale):
+        r, W, g = np.asarray(rings), np.asarray(weights, float), np.asarray(curve, float)
+        if r.ndim != 2 or W.ndim != 2 or len(W) != len(r) + 1 or g.ndim != 2 or len(g) < 2:
+            raise ValueError(f"rings (K-1, n), weights (K, N) and curve (M >= 2, 3) expected; got "
+                             f"{r.shape}, {W.shape}, {g.shape}")
+        self.rings = jnp.asarray(r, jnp.int32)
+        self.weights, self.curve, self.scale = jnp.asarray(W), jnp.asarray(g), float(scale)
+
+    def _normals_and_targets(self, x):
+        n = jax.vmap(lambda ring: section_normal(x, ring))(self.rings)
+        a, b = self.curve[:-1], self.curve[1:]
+        c = jax.lax.stop_gradient(self.weights[1:] @ x)
+        nearest = jnp.argmin(_segment_distances2(c, a, b), axis=1)
+        t = (b - a)[nearest]
+        return n, t / jnp.linalg.norm(t, axis=1, keepdims=True)
+
+    def angles(self, x):
+        """`(K − 1,)` angles (degrees) between the section normals and their curve tangents."""
+        n, t = self._normals_and_targets(x)
+        return jnp.degrees(jax.vmap(angle_between)(n, t))
+
+    def __call__(self, state, params):
+        n, t = self._normals_and_targets(state.x)
+        return 0.5 * self.scale ** 2 * jnp.mean(jnp.sum((n - t) ** 2, axis=1))
+
+
 class LengthChange(eqx.Module):
     """Centreline length mismatch (mm²): `½ (Λ − Λ̂)²`, `Λ = Σ_k |c_{k+1} − c_k|` the length of
     the polyline through the deformed section centroids (`weights` `(K, N)`, in order along the
@@ -323,14 +369,16 @@ class WeightedSum(eqx.Module):
 
 
 def tube_shape_objective(sections_weights, tip_ring, reference, curve, weights: dict,
-                         scale: float, twist_rad: float | None = None) -> WeightedSum:
+                         scale: float, twist_rad: float | None = None,
+                         section_rings=None) -> WeightedSum:
     """The shape score of a tube against the target `curve` `(M, 3)` (mm, in the tube's frame,
     starting at the base centre): a `WeightedSum` of `curve` (`CurveDistance`), `tip`
     (`TipPosition` at the curve's end), `tangent` (`TipTangent`, the curve's end tangent),
-    `length` (`LengthChange`, the curve's arc length) and, when `twist_rad` is given, `twist`
-    (`TipTwist`), with `weights` (by those names; a zero weight drops the term). `sections_
-    weights` `(K, N)`, `tip_ring` `(n,)` ordered, `reference` `(N, 3)` node positions, `scale`
-    (mm) the length scale of the angle terms."""
+    `length` (`LengthChange`, the curve's arc length), when `section_rings` `(K − 1, n)` (the
+    ordered rings of the sections but the base) are given `sections` (`SectionTangents`) and,
+    when `twist_rad` is given, `twist` (`TipTwist`), with `weights` (by those names; a zero
+    weight drops the term). `sections_weights` `(K, N)`, `tip_ring` `(n,)` ordered, `reference`
+    `(N, 3)` node positions, `scale` (mm) the length scale of the angle terms."""
     W = np.asarray(sections_weights, float)
     g = np.asarray(curve, float)
     X = np.asarray(reference, float)
@@ -338,6 +386,8 @@ def tube_shape_objective(sections_weights, tip_ring, reference, curve, weights: 
     terms = {"curve": CurveDistance(W, g), "tip": TipPosition(W[-1], g[-1]),
              "tangent": TipTangent(ring, g[-1] - g[-2], scale),
              "length": LengthChange(W, float(np.sum(np.linalg.norm(np.diff(g, axis=0), axis=1))))}
+    if section_rings is not None and weights.get("sections", 0.0) > 0:
+        terms["sections"] = SectionTangents(section_rings, W, g, scale)
     if twist_rad is not None:
         terms["twist"] = TipTwist(ring, X[ring], twist_rad, scale)
     return WeightedSum(terms, weights)

@@ -26,7 +26,8 @@ Objectives (`[objective]`, `kind` =):
   (`CurveDistance`) + `weight_tip` × the tip position (`TipPosition`) + `weight_tangent` × the
   tip direction against the curve's end tangent (`TipTangent`, length scale the radius) +
   `weight_length` × the change of centreline length against the curve's (`LengthChange`), all
-  mm², weights default 1. `match = "arc_length"` is the former `CentrelineTarget` (each
+  mm², weights default 1, and `weight_sections` (default 0) × every section's normal against
+  the curve's tangent there (`SectionTangents`: bend, do not shear). `match = "arc_length"` is the former `CentrelineTarget` (each
   section against the curve's point at its reference arc-length fraction).
 - `twist`: rotate the tip section about the tube axis by `angle_deg`: with `match = "curve"`
   the straight axis as the curve (terms as above) plus `weight_twist` × `TipTwist` (the
@@ -122,6 +123,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "weight_tangent": ((int, float), 1.0, "nonnegative"),
         "weight_length": ((int, float), 1.0, "nonnegative"),
         "weight_twist": ((int, float), 1.0, "nonnegative"),
+        "weight_sections": ((int, float), 0.0, "nonnegative"),
     },
     "optimiser": {
         "method": (str, "mma", ("mma", "gcmma", "adam", "lbfgs", "sgd")),
@@ -258,7 +260,8 @@ def _cross_checks(p: DesignProblem):
         if o["curve_file"]:
             read_curve(o["curve_file"], o["units"])  # a bad file fails here, naming its line
     if o["kind"] in ("centreline", "twist") and o["match"] == "curve":
-        names = ["curve", "tip", "tangent", "length"] + (["twist"] if o["kind"] == "twist" else [])
+        names = (["curve", "tip", "tangent", "length", "sections"]
+                 + (["twist"] if o["kind"] == "twist" else []))
         if not any(o[f"weight_{k}"] > 0 for k in names):
             raise ValueError(f"objective.weight_curve: the weights {', '.join(f'weight_{k}' for k in names)}"
                              " are all zero; nothing to minimise")
@@ -613,10 +616,12 @@ def _build(p: DesignProblem) -> BuiltProblem:
     X = np.asarray(m.points)
     kind = o["kind"]
     if kind in ("centreline", "twist") and o["match"] == "curve":
-        weights = {k: o[f"weight_{k}"] for k in ("curve", "tip", "tangent", "length", "twist")}
+        weights = {k: o[f"weight_{k}"]
+                   for k in ("curve", "tip", "tangent", "length", "twist", "sections")}
+        rings = np.stack([_tube.order_ring(X, np.flatnonzero(row)) for row in W[1:]])
         obj = tube_shape_objective(
             W, _tube.tip_ring(m), X, target_curve(o, g["length"]), weights, g["radius"],
-            np.radians(o["angle_deg"]) if kind == "twist" else None)
+            np.radians(o["angle_deg"]) if kind == "twist" else None, section_rings=rings)
     elif kind == "centreline":  # match = "arc_length": sections at their reference arc lengths
         obj = CentrelineTarget(W, section_targets(o, g["length"], s))
     elif kind == "twist":

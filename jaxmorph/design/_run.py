@@ -35,7 +35,8 @@ import numpy as np
 from .. import io, materials, optim, shell, tube
 from .. import sensitivity as S
 from ._filter import helmholtz_filter
-from ._objectives import CurveDistance, LengthChange, Scaled, TipPosition, TipTangent, WeightedSum
+from ._objectives import (CurveDistance, LengthChange, Scaled, SectionTangents, TipPosition,
+                          TipTangent, WeightedSum)
 from ._orientation import TensorComponents, orientation, rank_one_defect
 from ._problem import DesignProblem, check_problem_size
 
@@ -569,6 +570,9 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
                         np.linalg.norm(np.asarray(t.weights @ st.x - t.target)))
                 elif isinstance(t, TipTangent):
                     measures["tip_tangent_error_deg"] = float(t.angle(st.x))
+                elif isinstance(t, SectionTangents):
+                    a = np.asarray(t.angles(st.x))
+                    measures["section_tangent_rms_deg"] = float(np.sqrt(np.mean(a ** 2)))
                 elif isinstance(t, LengthChange):
                     measures["centreline_length_mm"] = float(t.length(st.x))
                     measures["target_length_mm"] = t.target
