@@ -272,3 +272,27 @@ n_steps = 3
     assert "invalid TOML" in capsys.readouterr().err
     assert cli_main(["design", "banana", "-o", str(tmp_path / "x")]) == 1
     assert "built-in cases" in capsys.readouterr().err
+
+
+def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):
+    # a trial design whose shell solve fails is +inf to GCMMA (a shorter step is tried), not the
+    # end of the run; here the 3rd evaluation fails as a failed Newton solve does
+    import equinox as eqx
+
+    p = design.builtin_problem("c-shape", overrides=_over("c-shape", optimiser={
+        "method": "gcmma", "max_iter": 2}))
+    ev = design.DesignEvaluator(p)
+    real, calls = ev.value_and_grad, []
+
+    def flaky(x):
+        calls.append(1)
+        if len(calls) == 3:
+            raise eqx.EquinoxRuntimeError("equilibrium: Newton could not reach load factor 1")
+        return real(x)
+
+    ev.value_and_grad = flaky
+    s = design.run_design(p, tmp_path, progress=None, evaluator=ev)
+    assert s["iterations"] == 2 and s["failed_evaluations"] == 1
+    assert np.isfinite(s["objective"]) and s["objective"] < s["objective_initial"]
+    # MMA has no inner loop to recover with: there the failure stays an error
+    assert not design.DesignEvaluator(p).tolerate_failures

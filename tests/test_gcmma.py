@@ -63,3 +63,27 @@ def test_toy_and_truss():
     assert bool(sol.converged)
     np.testing.assert_allclose(np.asarray(sol.x), [0.75, 1.5, 0.75], atol=1e-5)
     np.testing.assert_allclose(np.asarray(truss_compliances(sol.x)), 8 / 9, atol=1e-6)
+
+
+def _wall(x):
+    # a bowl whose minimum (x = 4) lies beyond a region where the objective cannot be
+    # evaluated (+inf for x_0 > 3.5, gradient 0: what a failed equilibrium returns in a design)
+    f, df = jnp.sum((x - 4.0) ** 2), 2.0 * (x - 4.0)
+    ok = x[0] <= 3.5
+    return jnp.where(ok, f, jnp.inf), jnp.where(ok, df, 0.0)
+
+
+def test_unevaluable_trial_points_shorten_the_step_and_are_never_accepted():
+    from jaxmorph.optim import make_fun
+
+    fun = make_fun(_wall, jac=True)
+    sol = _solve(GCMMA(), fun, jnp.full(2, 1.0), 0.0, 5.0, Stopping(max_iter=30, kkt_tol=0.0))
+    n = int(sol.iterations)
+    f = np.asarray(sol.state.history.f[: n + 1])
+    assert np.all(np.isfinite(f)) and np.all(np.diff(f) <= 1e-12)
+    x = np.asarray(sol.x)
+    # the iterate walks up to the edge of the evaluable region and stays inside it (the failed
+    # trials carry no information, so it cannot find the way round the wall for x_1 alone)
+    assert 3.3 < x[0] <= 3.5, x
+    assert float(sol.f) < float(_wall(jnp.full(2, 3.3))[0])
+    assert int(sol.state.n_evals) > n + 1  # trial points were rejected on the way

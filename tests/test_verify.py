@@ -189,3 +189,24 @@ def test_uniform_tube_does_not_bend():
     r = np.hypot(*np.asarray(res.state.x)[:, :2].T)
     assert r.max() > 1.1 * 5.0  # it did inflate (hoop stretch > 1.1 at mid-length)
     assert ang < 1e-6
+
+
+def test_default_pressure_follows_the_geometry():
+    # μ_soft t / R with R = 2V/A: a closed cylinder gives R L / (L + R) (the caps' share),
+    # a torus its minor radius; halving the radius doubles the pressure, the wall scales it
+    from jaxmorph import materials
+
+    soft = materials.SOFT
+    mu = 2e3 * float(soft.C10)  # kPa
+    for L, R in ((100.0, 10.0), (80.0, 5.0)):
+        m = mesh.closed_tube(L, R, n_circ=96)
+        p = verify.default_pressure_kpa(m, 1.0, soft)
+        assert p == pytest.approx(mu * (L + R) / (R * L), rel=2e-3)
+        assert verify.default_pressure_kpa(m, 0.5, soft) == pytest.approx(p / 2)
+    ring = mesh.ring_tube(40.0, 8.0, 192, 96)  # polygon error ≈ (π/n)² / 2 per direction
+    assert verify.default_pressure_kpa(ring, 1.0, soft) == pytest.approx(mu / 8.0, rel=2e-3)
+    # the S7 tube: below its measured pressure maximum (≈ 2.5 kPa)
+    assert verify.default_pressure_kpa(mesh.closed_tube(100.0, 10.0, n_circ=32), 1.0, soft) < 2.5
+    flat = mesh.flat_sheet(10.0, 10.0, 4, 4)
+    with pytest.raises(ValueError, match="closed surface"):
+        verify.default_pressure_kpa(flat, 1.0, soft)

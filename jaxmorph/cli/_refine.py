@@ -43,8 +43,9 @@ def register(sub):
                    help="reaction–diffusion model time per evaluation (default 500)")
     p.add_argument("--filter-radius", type=float, default=2.0,
                    help="Helmholtz filter radius of the rotation field, mm (default 2; 0 = none)")
-    p.add_argument("--pressure", type=float, default=2.0,
-                   help="verification pressure, kPa (default 2, as 'jaxmorph verify')")
+    p.add_argument("--pressure", type=float, default=None,
+                   help="verification pressure, kPa (default as 'jaxmorph verify': mu_soft t / R "
+                   "of the geometry)")
     p.add_argument("--thickness", type=float, default=1.0, help="wall thickness, mm (default 1)")
     p.add_argument("--ratio", type=float, default=None,
                    help="stiff/soft modulus ratio (default: the S7 presets, ≈ 60)")

@@ -16,7 +16,10 @@ def register(sub):
         "summary.json (with the shape difference at the final common pressure).")
     p.add_argument("pattern", metavar="DIR", help="pattern directory")
     p.add_argument("-o", "--output", required=True, help="output directory")
-    p.add_argument("--pressure", type=float, default=2.0, help="final pressure, kPa (default 2: below the pressure maximum of the S7 pattern tube with a 1 mm wall, ≈ 2.5 kPa at R = 10 mm)")
+    p.add_argument("--pressure", type=float, default=None,
+                   help="final pressure, kPa (default from the geometry: mu_soft t / R, the soft "
+                   "phase's thin-wall inflation-limit scale; 2.4 kPa for the S7 tube, R = 10 mm, "
+                   "1 mm wall, whose pressure maximum is about 2.5 kPa)")
     p.add_argument("--steps", type=int, default=8, help="pressure steps (default 8)")
     p.add_argument("--thickness", type=float, default=1.0, help="wall thickness, mm (default 1)")
     p.add_argument("--refine", type=int, default=0,

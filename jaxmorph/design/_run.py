@@ -80,6 +80,10 @@ class DesignEvaluator:
         self.n_constraints = 7 * N if self.constrained else 0
         self._forward, self._gradient, self._cons = _forward_jit, _gradient_jit, _constraints_jit
         self.n_evals = 0
+        # GCMMA only (`run_design` sets it): a trial design whose equilibrium fails evaluates to
+        # J = +inf, so the inner loop raises its conservatism and retries a shorter step
+        self.tolerate_failures = False
+        self.n_failed = 0
         self.last = None
         self.pending_x = None
         self._cache = None
@@ -158,7 +162,14 @@ class DesignEvaluator:
                               self.built.frames, self.filter)
 
     def _host(self, x):
-        f, df = self.value_and_grad(jnp.asarray(x))
+        try:
+            f, df = self.value_and_grad(jnp.asarray(x))
+        except Exception as e:  # noqa: BLE001 - only failed equilibria are tolerated
+            if not (self.tolerate_failures and type(e).__name__ in _SOLVE_ERRORS
+                    and "KeyboardInterrupt" not in str(e)):
+                raise
+            self.n_failed += 1
+            f, df = np.inf, np.zeros(self.n_nodes * self.n_vars)
         g, dg = self.constraints(jnp.asarray(x))
         return (np.asarray(f, np.float64), np.asarray(g, np.float64),
                 np.asarray(df, np.float64), np.asarray(dg, np.float64))
@@ -371,6 +382,7 @@ def run_design(problem: DesignProblem, out_dir, resume: bool = False, progress=s
         check_checkpoint_problem(ckpt, problem, force=force)
     ev = DesignEvaluator(problem) if evaluator is None else evaluator
     opt = make_optimiser(problem, ev.constrained)
+    ev.tolerate_failures = isinstance(opt, optim.GCMMA)
     o = problem.optimiser
     stop = optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]))
     fun = _EvaluatorFun(jnp.asarray(ev.key, jnp.int32), ev.n_nodes * ev.n_vars, ev.n_constraints)
@@ -591,6 +603,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         "case": problem.name, "description": problem.description,
         "objective_initial": f0, "objective": f, "reduction": f0 / f if f else float("inf"),
         "iterations": int(sol.iterations), "evaluations": ev.n_evals,
+        "failed_evaluations": ev.n_failed,
         "converged": bool(sol.converged),
         "max_violation": float(max(0.0, float(jnp.max(ev.constraints(x)[0], initial=0.0)))),
         "seconds": seconds, "seconds_per_iteration": seconds / max(int(sol.iterations), 1),

@@ -272,5 +272,11 @@ class GCMMA(MMA):
 
         init = (rho0, rho, *attempt(rho0, rho), jnp.asarray(0, jnp.int32))
         _, _, sol, ev, _, _, _, nu = jax.lax.while_loop(cond, body, init)
+        # an objective that cannot be evaluated there (+inf or NaN, e.g. a failed equilibrium)
+        # even after max_inner raises of rho: stay at the current point
+        bad = ~(jnp.isfinite(ev.f) & jnp.all(jnp.isfinite(ev.g)))
+        sol = jax.tree.map(lambda a, b: jnp.where(bad, a, b),
+                           eqx.tree_at(lambda s: s.x, sol, x), sol)
+        ev = jax.tree.map(lambda a, b: jnp.where(bad, a, b), ev0, ev)
         ms = self._method_state(state, sol, low, upp, nu)
         return sol.x, ev, ms, self._kkt(ev, sol.x, state.lower, state.upper, ms), nu + 1

@@ -34,7 +34,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "refine": (int, 0, "n>=0"),
     },
     "verify": {
-        "pressure_kpa": ((int, float), 2.0, "positive"),
+        "pressure_kpa": ((int, float), None, "positive"),  # None: verify.default_pressure_kpa
         "steps": (int, 8, "n>=1"),
         "thickness": ((int, float), 1.0, "positive"),
         "refine": (int, 0, "n>=0"),

@@ -38,7 +38,7 @@ from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metada
                       simulate, steady_residual, surface_operator, threshold, write_pattern)
 from ..turing._pipeline import pattern_from_state
 from ..turing._operator import _ell_layout
-from ..verify import read_pattern, two_phase
+from ..verify import default_pressure_kpa, read_pattern, two_phase
 from ._forward import PatternForward, padded_stiffness, relaxed, value_and_grad
 
 REFINE_FILE = "refine.json"
@@ -164,13 +164,14 @@ class _Evaluations:
 
 
 def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None,
-                   pressure_kpa=2.0, thickness=1.0, ratio=None, iterations=15,
+                   pressure_kpa=None, thickness=1.0, ratio=None, iterations=15,
                    max_angle_deg=45.0, move=0.1, t_relax=500.0, filter_radius=2.0, steady=True,
                    method="mma", resume=False, progress=sys.stderr) -> dict:
     """Refine a pattern directory; write the refined pattern directory `out_dir`.
 
     **Arguments:** `pattern_dir` (from `jaxmorph pattern`); `problem` the design problem
-    (default: read from the pattern's design directory); `pressure_kpa`, `thickness` (mm),
+    (default: read from the pattern's design directory); `pressure_kpa` (default None: as
+    `jaxmorph verify`, `verify.default_pressure_kpa` of the geometry), `thickness` (mm),
     `ratio` (stiff/soft modulus ratio, None = the S7 presets) of the verification; `iterations`
     MMA iterations; `max_angle_deg` bound on |δ|; `move` MMA move limit (fraction of the
     bound range); `t_relax` model time of reaction–diffusion per evaluation; `filter_radius`
@@ -205,6 +206,10 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
             raise ValueError(f"ratio must be > 0, got {ratio!r}")
         soft = stiff.scaled(1.0 / float(ratio))
     fraction = float((meta.get("threshold") or {}).get("target_fraction", 0.5))
+    if pressure_kpa is None:
+        pressure_kpa = default_pressure_kpa(mesh, thickness, soft)
+    elif not (np.isfinite(pressure_kpa) and pressure_kpa > 0):
+        raise ValueError(f"pressure_kpa must be > 0, got {pressure_kpa!r}")
     fwd = build_forward(mesh, U, V, fibre, model, objective, pressure=pressure_kpa * 1e-3,
                         thickness=thickness, stiff=stiff, soft=soft, t_relax=t_relax,
                         filter_radius=filter_radius, fraction=fraction)

@@ -12,18 +12,20 @@ the orientation design's.
   (re-exported from `jaxmorph.tube`, the one definition every stage uses).
 - `sphere_octant`, `tube_octant`, `octant_model`: symmetry-reduced analytic test problems;
   `membrane_sphere`, `membrane_tube` the incompressible thin-wall references.
-- `verify_pattern` / `write_verification`: the `jaxmorph verify DIR -o OUT` pipeline.
+- `verify_pattern` / `write_verification`: the `jaxmorph verify DIR -o OUT` pipeline;
+  `default_pressure_kpa(mesh, thickness, soft)`: its default final pressure, `μ_soft t / R`.
 """
 
 from ._analytic import closed_tube_axial_stretch, membrane_sphere, membrane_tube
 from ._control import VolumePath, cavity_volume, inflate_volume
 from ..tube import bend_angle, section_normal  # the one definition (jaxmorph.tube)
 from ._geometry import octant_model, sphere_octant, tube_octant
-from ._pipeline import design_shapes, inflate_pattern, read_pattern, refine_pattern, verify_pattern
+from ._pipeline import (default_pressure_kpa, design_shapes, inflate_pattern, read_pattern,
+                        refine_pattern, verify_pattern)
 from ._material import NeoHookeanShell, modulus_ratio_materials, two_phase
 
 __all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "VolumePath",
            "cavity_volume", "inflate_volume", "bend_angle", "section_normal", "sphere_octant",
            "tube_octant", "octant_model", "membrane_sphere", "membrane_tube",
            "closed_tube_axial_stretch", "read_pattern", "refine_pattern", "inflate_pattern",
-           "design_shapes", "verify_pattern"]
+           "default_pressure_kpa", "design_shapes", "verify_pattern"]

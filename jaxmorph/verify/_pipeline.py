@@ -231,12 +231,35 @@ def _pattern_design(meta):
         return None
 
 
-def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thickness=1.0,
+def default_pressure_kpa(mesh, thickness, soft) -> float:
+    """`verify`'s default final pressure (kPa) from the geometry: `μ_soft t / R`, the scale of
+    a thin Neo-Hookean wall's inflation limit for the soft phase alone (`μ = 2 C10` of `soft`,
+    `t` the wall in mm, `R = 2 V / A` the closed surface's volume-to-area radius in mm: a
+    cylinder's radius less its end caps' share, a torus' minor radius). The stiff stripes raise
+    the print's real pressure maximum above it: the S7 tube (R = 10 mm, 1 mm wall, ratio 60)
+    gets 2.4 kPa against a maximum ≈ 2.5 kPa, the former quick print (40 × 5 mm) 4.8 kPa
+    against ≈ 8.2 kPa; volume control (`control="volume"`) goes on past the maximum."""
+    from ._control import cavity_volume
+
+    X = jnp.asarray(mesh.points)
+    tri = jnp.asarray(mesh.triangles)
+    e = X[tri]
+    area = 0.5 * jnp.sum(jnp.linalg.norm(jnp.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0]), axis=1))
+    V = abs(float(cavity_volume(tri, X)))
+    if not (V > 0 and float(area) > 0):
+        raise ValueError("the default pressure needs a closed surface (enclosed volume > 0); "
+                         "pass pressure_kpa (--pressure)")
+    R = 2.0 * V / float(area)
+    return float(2.0 * soft.C10) * float(thickness) / R * 1e3
+
+
+def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thickness=1.0,
                    refine=0, ratio=None, control="pressure", max_volume_ratio=3.0,
                    compare_design=True, progress=None, design_dir=None, match=True):
     """The whole `jaxmorph verify` run. Pressures in kPa here (the CLI's unit), MPa inside.
 
-    **Arguments:** `pattern_dir`; `out_dir`; `pressure_kpa` final pressure; `steps` pressure
+    **Arguments:** `pattern_dir`; `out_dir`; `pressure_kpa` final pressure (default `None`:
+    `default_pressure_kpa` of the pattern's geometry, wall and soft phase); `steps` pressure
     steps; `thickness` wall (mm); `refine` midpoint subdivisions; `ratio` stiff/soft modulus
     ratio (S10; `None`: the S7 presets, ratio ≈ 60); `control` `"pressure"` or `"volume"`;
     `max_volume_ratio` where volume control stops; `compare_design` also inflate the
@@ -249,7 +272,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
     **Returns:** the summary dict (also written to `summary.json`).
     """
     t0 = time.perf_counter()
-    if not (np.isfinite(pressure_kpa) and pressure_kpa > 0):
+    if pressure_kpa is not None and not (np.isfinite(pressure_kpa) and pressure_kpa > 0):
         raise ValueError(f"pressure must be > 0 kPa, got {pressure_kpa}")
     if int(steps) < 1:
         raise ValueError(f"steps must be ≥ 1, got {steps}")
@@ -275,6 +298,12 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
         progress("no tube design to match (the pattern names none that still exists): pass "
                  "design_dir (--design DIR) for the matched-load comparison")
     out.mkdir(parents=True, exist_ok=True)
+    pressure_default = pressure_kpa is None
+    if pressure_default:
+        pressure_kpa = default_pressure_kpa(mesh, thickness, soft)
+        if progress is not None:
+            progress(f"final pressure {pressure_kpa:.3g} kPa (default: mu_soft t / R of this "
+                     "geometry; --pressure to choose)")
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
     ps, states, bend, model, params = inflate_pattern(
         mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control=control,
@@ -297,6 +326,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=20.0, steps=8, thicknes
     curves = {"two-material (Neo-Hookean)": (ps, bend, "o-")}
     summary = {"pattern": str(pattern_dir), "nodes": mesh.n_nodes, "triangles": mesh.n_elements,
                "refine": int(refine), "thickness_mm": thickness, "control": control,
+               "pressure_kpa": float(pressure_kpa), "pressure_default": pressure_default,
                "stiff": {"C10": float(stiff.C10), "D1": float(stiff.D1)},
                "soft": {"C10": float(soft.C10), "D1": float(soft.D1)},
                "modulus_ratio": float(stiff.C10 / soft.C10),
