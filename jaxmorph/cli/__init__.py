@@ -73,7 +73,7 @@ def _checkpoint_of(args) -> Path | None:
     if args.command == "run":
         return Path(out) / "design" / "checkpoint.npz"
     if args.command == "refine":
-        from ..refine._run import CHECKPOINT
+        from ..refine import CHECKPOINT
 
         return Path(out) / CHECKPOINT
     return None

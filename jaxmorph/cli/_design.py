@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def register(sub):
-    from ..design._problem import BUILTIN_CASES
+    from ..design import BUILTIN_CASES
 
     p = sub.add_parser(
         "design", help="optimise a fibre orientation field so that the inflated shape hits a target",
@@ -40,7 +40,7 @@ def register(sub):
 
 def run(args):
     from .. import design
-    from ..design._problem import read_toml, resolve_curve_file
+    from ..design import read_toml, resolve_curve_file
 
     if args.force and not args.resume:
         raise ValueError("--force only applies with --resume")

@@ -72,14 +72,14 @@ def check_mesh_size(geometry: dict, memory=None) -> float:
     """Refuse a mesh whose estimated size (`design.geometry_nodes` for tubes and rings, or
     `geometry["nodes"]`) will not fit in `memory` (default: the machine's), before generating.
     Returns the node estimate."""
-    from ..design._problem import _gib, geometry_nodes, machine_memory
+    from ..design import format_gib, geometry_nodes, machine_memory
 
     nodes = geometry["nodes"] if "nodes" in geometry else geometry_nodes(geometry)
     mem = machine_memory() if memory is None else memory
     need = nodes * _BYTES_PER_NODE
     if mem is not None and need > mem:
-        raise ValueError(f"mesh too large: about {nodes:.3g} nodes, an estimated {_gib(need)} "
-                         f"to generate and write, but this machine has {_gib(mem)}; use fewer "
+        raise ValueError(f"mesh too large: about {nodes:.3g} nodes, an estimated {format_gib(need)} "
+                         f"to generate and write, but this machine has {format_gib(mem)}; use fewer "
                          "nodes (--n-circ, --n-axial, ...)")
     return nodes
 

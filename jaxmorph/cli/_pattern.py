@@ -115,13 +115,13 @@ def _edge_and_period(design_dir, model):
     """`(mean edge (mm), expected stripe period (mm))`, or None when the design is unreadable
     (make_pattern then reports it)."""
     from .. import turing
-    from ..turing._pipeline import _mean_edge
+    from ..turing import mean_edge_length
 
     try:
         mesh, _, _ = turing.read_design(design_dir)
     except ValueError:
         return None
-    return _mean_edge(mesh), turing.expected_period(model)
+    return mean_edge_length(mesh), turing.expected_period(model)
 
 
 def _levels_needed(design_dir, model):

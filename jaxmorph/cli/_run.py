@@ -7,7 +7,7 @@ import sys
 
 
 def register(sub):
-    from ..design._problem import BUILTIN_CASES
+    from ..design import BUILTIN_CASES
 
     p = sub.add_parser(
         "run", help="the whole job: orientation design -> Turing pattern -> verification + report",

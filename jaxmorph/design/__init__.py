@@ -45,8 +45,9 @@ from ._orientation import (
     rank_one_defect,
 )
 from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, builtin_problem,
-                       check_problem_size, code_allowed, estimate_size, load_problem,
-                       problem_from_dict, section_targets, target_centreline,
+                       check_field, check_problem_size, code_allowed, estimate_size, format_gib,
+                       geometry_nodes, load_problem, machine_memory, problem_from_dict,
+                       read_toml, resolve_curve_file, section_targets, target_centreline,
                        target_curve)
 from ._run import (DesignEvaluator, check_checkpoint_problem, problem_signature, run_design,
                    unrolled_fibres)
@@ -62,4 +63,5 @@ __all__ = ["EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPosition
            "builtin_problem", "load_problem", "problem_from_dict", "target_centreline",
            "DesignEvaluator", "bend_angle", "run_design", "twist_angle", "unrolled_fibres",
            "check_problem_size", "code_allowed", "estimate_size", "check_checkpoint_problem",
-           "problem_signature"]
+           "problem_signature", "check_field", "format_gib", "geometry_nodes", "machine_memory",
+           "read_toml", "resolve_curve_file"]

@@ -571,7 +571,7 @@ def machine_memory() -> int | None:
         return None
 
 
-def _gib(b):
+def format_gib(b):
     return f"{b / 2**30:.3g} GiB"
 
 
@@ -589,7 +589,7 @@ def check_problem_size(p: DesignProblem, memory: int | None = None) -> dict:
         raise ValueError(
             f"problem too large: {geo} gives about {est['nodes']:.3g} nodes, "
             f"{est['dofs']:.3g} DOFs and {est['nnz']:.3g} tangent non-zeros, an estimated "
-            f"{_gib(est['bytes'])} (at least), but this machine has {_gib(mem)}; use fewer "
+            f"{format_gib(est['bytes'])} (at least), but this machine has {format_gib(mem)}; use fewer "
             "nodes (n_circ / n_axial / n_major / n_minor) or a smaller length-to-radius ratio")
     return est
 

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from .. import design as _design
-from ..design._problem import check_field, read_toml, resolve_curve_file
+from ..design import check_field, read_toml, resolve_curve_file
 
 _ANY_NONE = object()
 

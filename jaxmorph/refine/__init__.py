@@ -20,10 +20,10 @@ minimised with MMA:
 """
 
 from ._forward import PatternForward, loss, value_and_grad
-from ._run import (build_forward, printed_error, problem_of_pattern, refine_pattern,
+from ._run import (CHECKPOINT, build_forward, printed_error, problem_of_pattern, refine_pattern,
                    target_objective)
 from ._smooth import area_level, mixed_law, smooth_phase
 
-__all__ = ["PatternForward", "loss", "value_and_grad", "build_forward",
+__all__ = ["CHECKPOINT", "PatternForward", "loss", "value_and_grad", "build_forward",
            "printed_error", "problem_of_pattern", "refine_pattern", "target_objective",
            "area_level", "mixed_law", "smooth_phase"]

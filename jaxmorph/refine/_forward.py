@@ -7,7 +7,7 @@ variables `z (N,)` (rad):
 1. `δ = F z` (optional Helmholtz filter `F`) and the rotated fibres
    `f = cos δ f₀ + sin δ (n × f₀)` (rotation about the node normal `n`: f stays tangent, unit);
 2. the reaction–diffusion operator of `f` (P1, lumped mass, the pattern stage's assembly:
-   `turing._operator._assemble` scattered into the same padded-row layout);
+   `turing.assemble_stiffness` scattered into the same padded-row layout);
 3. the pattern: `n_steps` explicit Euler steps of the reaction–diffusion system from the
    pattern's steady state `x₀` (a `lax.scan` of checkpointed steps, so reverse mode stores one
    state per step); at `δ = 0` the state stays at `x₀`, for `δ ≠ 0` the stripes move towards
@@ -35,7 +35,7 @@ from .. import sensitivity
 from ..materials import NeoHookean
 from ..shell import ShellModel, ShellParams, ShellState
 from ..turing import Kinetics, SurfaceOperator, euler_step
-from ..turing._operator import _assemble
+from ..turing import assemble_stiffness
 from ._smooth import mixed_law, smooth_phase
 
 
@@ -124,7 +124,7 @@ class PatternForward(eqx.Module):
 def padded_stiffness(corners, a, triangles, coefficients, pos, shape):
     """`(2, K, N)` stiffness of U and V in the padded-row layout of `turing.SurfaceOperator`
     (`shape = (K, N)`), assembled from nodal orientation tensors `a (N, 3, 3)`."""
-    Ke = _assemble(corners, a, triangles, coefficients)[0]
+    Ke = assemble_stiffness(corners, a, triangles, coefficients)[0]
     width, n = shape
     stiff = jnp.zeros((2, n * width)).at[:, pos.reshape(-1)].add(Ke.reshape(2, -1))
     return jnp.swapaxes(stiff.reshape(2, n, width), 1, 2)

@@ -36,8 +36,7 @@ from ..design import DesignProblem
 from ..mesh import TriMesh, node_normals
 from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metadata,
                       simulate, steady_residual, surface_operator, threshold, write_pattern)
-from ..turing._pipeline import pattern_from_state
-from ..turing._operator import _ell_layout
+from ..turing import padded_layout, pattern_from_state
 from ..verify import default_pressure_kpa, read_pattern, two_phase
 from ._forward import PatternForward, padded_stiffness, relaxed, value_and_grad
 
@@ -95,7 +94,7 @@ def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
     f0 = f0 - np.sum(f0 * nrm, axis=1, keepdims=True) * nrm  # tangent, unit
     f0 /= np.linalg.norm(f0, axis=1, keepdims=True)
     op = surface_operator(mesh, f0, model)
-    _, pos, _ = _ell_layout(np.asarray(mesh.triangles), n)
+    _, pos, _ = padded_layout(np.asarray(mesh.triangles), n)
     k = model.kinetics
     corners = jnp.asarray(mesh.element_points()) / model.length_unit
     Lu, Wu, Lv, Wv = model.diffusion.coefficients()

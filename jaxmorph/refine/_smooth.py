@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from ..materials import SOFT, STIFF, NeoHookean
 from ..turing import element_fraction_above
-from ..turing._pattern import _level_for_fraction
+from ..turing import level_for_fraction
 from ..verify import NeoHookeanShell
 
 
@@ -30,7 +30,7 @@ def area_level(Ue, areas, fraction=0.5):
     **Arguments:** `Ue` `(M, 3)` corner values of U per triangle; `areas` `(M,)`; `fraction`
     in (0, 1). The level itself is `turing.threshold`'s bisection (on stopped gradients).
     """
-    c = jax.lax.stop_gradient(_level_for_fraction(jax.lax.stop_gradient(Ue), areas, fraction)[0])
+    c = jax.lax.stop_gradient(level_for_fraction(jax.lax.stop_gradient(Ue), areas, fraction)[0])
     f = lambda level: jnp.sum(areas * element_fraction_above(Ue, level)) / jnp.sum(areas)  # noqa: E731
     return c - (f(c) - fraction) / jax.grad(f)(c)
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from .. import materials as mat
 from ..shell import ShellModel, ShellParams, ShellState, StVenantKirchhoff, mitc3_strains
 from ..shell import rotate_director, shell_strain_vector
-from ..shell._element import _GAUSS_W, _QP_H, _QP_RS, _QP_Z
+from ..shell import GAUSS_W, QP_H, QP_RS, QP_Z
 from ._equilibrium import increment_cotangent
 
 
@@ -33,12 +33,12 @@ def _element_a_bar(lam_e, x0, triads, X, V, t, a_nodes, B, shear_k):
     def strains(De):
         x = x0 + De[:, :3]
         d = rotate_director(triads, De[:, 3], De[:, 4])
-        E, frame, detJ = mitc3_strains(x, d, X, V, t, _QP_RS, _QP_Z)
+        E, frame, detJ = mitc3_strains(x, d, X, V, t, QP_RS, QP_Z)
         eps = shell_strain_vector(E)
         return eps.at[:, 3:].multiply(jnp.sqrt(shear_k)), (frame, detJ)
 
     eps, d_eps, (frame, detJ) = jax.jvp(strains, (jnp.zeros_like(lam_e),), (lam_e,), has_aux=True)
-    H = jnp.asarray(_QP_H, X.dtype)
+    H = jnp.asarray(QP_H, X.dtype)
     a_q = jnp.einsum("qi,ijk->qjk", H, a_nodes)
 
     def at_point(aq, fr, e, de, w):
@@ -49,7 +49,7 @@ def _element_a_bar(lam_e, x0, triads, X, V, t, a_nodes, B, shear_k):
         dD = mat.plane_stress_jvp(jnp.broadcast_to(C_local, dC_local.shape), dC_local)  # (9,5,5)
         return (w * jnp.einsum("i,kij,j->k", de, dD, e)).reshape(3, 3)
 
-    w = _GAUSS_W * detJ
+    w = GAUSS_W * detJ
     a_bar_q = jax.vmap(at_point)(a_q, frame, eps, d_eps, w)
     return jnp.einsum("qi,qjk->ijk", H, a_bar_q)
 

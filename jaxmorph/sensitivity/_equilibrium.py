@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from .. import newton
 from ..shell import ShellModel, ShellParams, ShellProblem, ShellState, as_solver
 from ..shell import prescribed_increment, update_state
-from ..shell._newton import free_residual
+from ..shell import free_residual
 
 
 class NewtonOptions(eqx.Module):

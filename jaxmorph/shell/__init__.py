@@ -16,10 +16,15 @@ Energy, residual and tangent are pure functions of `(model, state, params, lam, 
 at a converged state, the starting point of implicit differentiation w.r.t. `params`
 (`NewtonResult.factorisation` keeps the factorised tangent at the solution).
 
+The element's quadrature (`QP_RS` in-plane points, `QP_Z` / `QP_H` through the thickness,
+`GAUSS_W` weights) and the Newton pieces `free_residual`, `round_off_floor` are public for the
+hand-written adjoint (`jaxmorph.sensitivity`) and verify's volume control.
+
 Units: mm, N, MPa (pressure in MPa; 1 kPa = 1e-3 MPa).
 """
 
-from ._element import element_energy_gradient_hessian, element_strain_energy, mitc3_strains
+from ._element import (GAUSS_W, QP_H, QP_RS, QP_Z, element_energy_gradient_hessian,
+                       element_strain_energy, mitc3_strains)
 from ._mitc3plus import element_energy_gradient_hessian_plus, element_strain_energy_plus
 from ._materials import AbstractShellMaterial, StVenantKirchhoff, shell_strain_vector, shell_voigt_to_lamina
 from ._model import (
@@ -53,8 +58,10 @@ from ._newton import (
     ShellProblem,
     StepRecord,
     as_solver,
+    free_residual,
     linear_solve,
     make_default_solver,
+    round_off_floor,
     solve,
 )
 from ._rotations import director_derivatives, rotate_director, rotate_triad, rotation_matrix
@@ -69,4 +76,5 @@ __all__ = [
     "ConvergenceError", "NewtonResult", "ShellProblem", "StepRecord", "as_solver", "linear_solve",
     "make_default_solver",
     "solve", "director_derivatives", "rotate_director", "rotate_triad", "rotation_matrix",
+    "GAUSS_W", "QP_H", "QP_RS", "QP_Z", "free_residual", "round_off_floor",
 ]

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 _GAUSS_RS = np.array([[1.0 / 6.0, 1.0 / 6.0], [2.0 / 3.0, 1.0 / 6.0], [1.0 / 6.0, 2.0 / 3.0]])
-_GAUSS_W = 1.0 / 6.0  # each of the three points; the unit triangle has area ½
+GAUSS_W = 1.0 / 6.0  # each of the three points; the unit triangle has area ½
 _GAUSS_Z = np.array([-1.0 / np.sqrt(3.0), 1.0 / np.sqrt(3.0)])  # weights 1
 _TYING_RS = np.array([[0.5, 0.0], [0.0, 0.5], [0.5, 0.5]])
 
@@ -115,9 +115,9 @@ def mitc3_strains(x, d, X, V, t, rs, z):
 
 
 # The element's quadrature: 3 in-plane × 2 through-thickness points.
-_QP_RS = np.repeat(_GAUSS_RS, 2, axis=0)
-_QP_Z = np.tile(_GAUSS_Z, 3)
-_QP_H = np.repeat(np.array([[2.0 / 3.0, 1.0 / 6.0, 1.0 / 6.0], [1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0],
+QP_RS = np.repeat(_GAUSS_RS, 2, axis=0)
+QP_Z = np.tile(_GAUSS_Z, 3)
+QP_H = np.repeat(np.array([[2.0 / 3.0, 1.0 / 6.0, 1.0 / 6.0], [1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0],
                             [1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0]]), 2, axis=0)
 
 
@@ -128,10 +128,10 @@ def element_strain_energy(x, d, X, V, t, a, material):
     `(3, 3, 3)` nodal orientation tensors (interpolated linearly to the integration points);
     `material` an `AbstractShellMaterial` (this element's values).
     """
-    E, frame, detJ = mitc3_strains(x, d, X, V, t, _QP_RS, _QP_Z)
-    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(_QP_H, X.dtype), a)
+    E, frame, detJ = mitc3_strains(x, d, X, V, t, QP_RS, QP_Z)
+    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(QP_H, X.dtype), a)
     W = jax.vmap(material.energy_density)(E, frame, a_q)
-    return _GAUSS_W * jnp.sum(W * detJ)
+    return GAUSS_W * jnp.sum(W * detJ)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -166,7 +166,7 @@ def _gram_strain_map(X, V, t):
     """The linear map `Λ` `(6, 5, 6, 6)` from `Q − Q_ref` to the shell Voigt lamina strains
     `(E11, E22, 2E12, 2E13, 2E23)` at the six integration points (MITC3 tying included), with the
     lamina frames `(6, 3, 3)` and weights `w_p = ⅙ detJ_p` `(6,)`."""
-    rs, z = jnp.asarray(_QP_RS, X.dtype), jnp.asarray(_QP_Z, X.dtype)
+    rs, z = jnp.asarray(QP_RS, X.dtype), jnp.asarray(QP_Z, X.dtype)
     P = _coefficients(t, rs, z)  # (6, 3, 6)
     tie = jnp.asarray(_TYING_RS, X.dtype)
     Pt = _coefficients(t, jnp.broadcast_to(tie[None], (6, 3, 2)), jnp.broadcast_to(z[:, None], (6, 3)))
@@ -193,7 +193,7 @@ def _gram_strain_map(X, V, t):
     sym = lambda i, j: coef(i, j) + coef(j, i)
     Lam = (coef(0, 0) * Lrr[:, None] + coef(1, 1) * Lss[:, None] + sym(0, 1) * Lrs[:, None]
            + sym(0, 2) * erz[:, None] + sym(1, 2) * esz[:, None])
-    return Lam, frame, _GAUSS_W * detJ
+    return Lam, frame, GAUSS_W * detJ
 
 
 def element_energy_gradient_hessian(q, qref, t, a, material, tangent=True, energy=False):
@@ -210,7 +210,7 @@ def element_energy_gradient_hessian(q, qref, t, a, material, tangent=True, energ
     Lam, frame, w = _gram_strain_map(X, V, t)
     dQ = q @ q.T - qref @ qref.T
     eps = jnp.einsum("pkab,ab->pk", Lam, dQ)
-    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(_QP_H, X.dtype), a)
+    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(QP_H, X.dtype), a)
     s, C = jax.vmap(material.stress_and_tangent)(eps, frame, a_q)  # (6, 5), (6, 5, 5)
     U = None
     if energy:
@@ -250,7 +250,7 @@ def prepare_element(qref, t, a, material):
     X, V = qref[:3], qref[3:]
     Lam, frame, w = _gram_strain_map(X, V, t)
     Lam = 0.5 * (Lam + jnp.swapaxes(Lam, -1, -2))  # acts on symmetric q qᵀ − Q_ref only
-    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(_QP_H, X.dtype), a)
+    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(QP_H, X.dtype), a)
     data = jax.vmap(material.prepare)(frame, a_q)
     return Lam, qref @ qref.T, w, data
 

@@ -13,7 +13,8 @@ default, `"literal"` as printed), `TuringModel`; `reaction`, `jacobian`, `homoge
 `SurfaceOperator` (lumped-mass P1 on any triangle surface, open or closed); `periodic_grid`,
 `grid_operator` (the same matrix as a stencil); `max_eigenvalue`, `gershgorin_bound`,
 `critical_time_step`, `stable_time_step`; `initial_state` (seeded noise);
-`simulate(op, kinetics, scheme="imex"|"explicit", integrator="hand"|"diffrax", ...)` ->
+`assemble_stiffness` (per-element anisotropic P1 stiffness), `padded_layout` (the padded-row
+scatter map); `simulate(op, kinetics, scheme="imex"|"explicit", integrator="hand"|"diffrax", ...)` ->
 `RDResult` (hand: lax.scan chunks, progress, steady-state detection, IMEX solvers klu / dense /
 cg; diffrax: `diffrax.Euler` at the same fixed step or `diffrax.KenCarp4` with adaptive steps
 and a steady-state event, `_diffrax`); `imex_factory` (the `(M + dt K)` solvers).
@@ -56,10 +57,12 @@ from ._operator import (
     GridOperator,
     PeriodicGrid,
     SurfaceOperator,
+    assemble_stiffness,
     element_geometry,
     gershgorin_bound,
     grid_operator,
     max_eigenvalue,
+    padded_layout,
     periodic_grid,
     surface_operator,
     to_dense_stiffness,
@@ -71,6 +74,7 @@ from ._pattern import (
     element_fibres,
     element_fraction_above,
     isolines,
+    level_for_fraction,
     orientation_statistics,
     segment_angles,
     threshold,
@@ -82,9 +86,11 @@ from ._pipeline import (
     check_run_options,
     expected_period,
     make_pattern,
+    mean_edge_length,
     model_from_metadata,
     model_metadata,
     panel_measures,
+    pattern_from_state,
     run_pattern,
     study,
     study_cases,
@@ -106,4 +112,6 @@ __all__ = [
     "expected_period", "make_pattern",
     "model_from_metadata", "model_metadata",
     "panel_measures", "run_pattern", "study", "study_cases", "write_pattern",
+    "assemble_stiffness", "padded_layout", "level_for_fraction", "mean_edge_length",
+    "pattern_from_state",
 ]

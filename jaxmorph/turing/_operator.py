@@ -139,7 +139,7 @@ def _nodal_tensors(orientation, n_nodes):
                      f"with N = {n_nodes} nodes, got shape {o.shape}")
 
 
-def _ell_layout(triangles, n):
+def padded_layout(triangles, n):
     """Host-side padded row layout and the scatter map from element entries to it."""
     t = np.asarray(triangles, dtype=np.int64)
     if t.ndim != 2 or t.shape[1] != 3:
@@ -164,7 +164,7 @@ def _ell_layout(triangles, n):
 
 
 @jax.jit
-def _assemble(corners, a_nodes, triangles, D_coef):
+def assemble_stiffness(corners, a_nodes, triangles, D_coef):
     grads, areas, normals = element_geometry(corners)
     a_e = jnp.mean(a_nodes[triangles], axis=1)
     at = tangent_orientation(a_e, normals)
@@ -194,11 +194,11 @@ def surface_operator(geometry, orientation, model: TuringModel = TuringModel()) 
     n = int(geometry.n_nodes)
     corners = jnp.asarray(geometry.element_points(), dtype=jnp.float64) / model.length_unit
     triangles = np.asarray(geometry.triangles)
-    nbr, pos, width = _ell_layout(triangles, n)
+    nbr, pos, width = padded_layout(triangles, n)
     a_nodes = _nodal_tensors(orientation, n)
     D_coef = jnp.asarray(model.diffusion.coefficients(), dtype=jnp.float64)
     tri = jnp.asarray(triangles, dtype=jnp.int32)
-    Ke, grads, areas, normals, at = _assemble(corners, a_nodes, tri, D_coef)
+    Ke, grads, areas, normals, at = assemble_stiffness(corners, a_nodes, tri, D_coef)
     if np.any(np.asarray(areas) <= 0):
         raise ValueError("geometry has degenerate (zero-area) triangles")
     stiff = jnp.zeros((2, n * width)).at[:, jnp.asarray(pos).reshape(-1)].add(Ke.reshape(2, -1))

@@ -51,7 +51,7 @@ def element_fraction_above(Ue, level):
 
 
 @jax.jit
-def _level_for_fraction(Ue, areas, target):
+def level_for_fraction(Ue, areas, target):
     total = jnp.sum(areas)
     frac = lambda c: jnp.sum(areas * element_fraction_above(Ue, c)) / total
 
@@ -92,7 +92,7 @@ def threshold(U, op: SurfaceOperator, fraction=0.5) -> Thresholded:
         raise ValueError(f"fraction must lie in (0, 1), got {fraction!r}")
     U = _check_field("U", U, op.n_nodes)
     Ue = U[op.triangles]
-    level, achieved = _level_for_fraction(Ue, op.areas, fraction)
+    level, achieved = level_for_fraction(Ue, op.areas, fraction)
     sf = element_fraction_above(Ue, level)
     a = np.asarray(op.areas)
     mean_u = np.asarray(jnp.mean(Ue, axis=1))

@@ -67,7 +67,7 @@ def expected_period(model: TuringModel):
     return ls["fastest_wavelength"] * model.length_unit
 
 
-def _mean_edge(mesh):
+def mean_edge_length(mesh):
     x = np.asarray(mesh.points)[np.asarray(mesh.triangles)]
     return float(np.mean(np.linalg.norm(x - np.roll(x, 1, axis=1), axis=-1)))
 
@@ -173,7 +173,7 @@ def pattern_from_state(mesh: TriMesh, fibre, op, res: RDResult, model: TuringMod
                "stiff_area_fraction": float(th.area_fraction),
                "phase_area_fraction": float(th.phase_area_fraction),
                "connectivity": conn, "expected_period_mm": expected_period(model),
-               "mean_edge_mm": _mean_edge(mesh)})
+               "mean_edge_mm": mean_edge_length(mesh)})
     return {"mesh": mesh, "fibre": np.asarray(fibre), "op": op, "result": res, "thresholded": th,
             "stats": st, "angles_deg": angles, "lengths_mm": lengths, "connectivity": conn}
 

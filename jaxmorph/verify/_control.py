@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import linalg, newton, shell
-from ..shell._newton import round_off_floor
+from ..shell import round_off_floor
 
 
 def cavity_volume(triangles, x):
