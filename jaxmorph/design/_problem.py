@@ -370,15 +370,27 @@ BUILTIN_CASES: dict[str, dict] = {
                 "objective": {"kind": "centreline", "curve": "arc", "angle_deg": 60.0,
                               "weight_tangent": 10.0},
                 "optimiser": {"method": "gcmma", "max_iter": 200}},
+    # The S and the 3-D C have the C's curvature (0.75°/mm), out of reach of the 80 × 8 mm tube
+    # at 40 kPa: they use the C's tube and load case (benchmarks/README.md, "The other cases").
     "s-shape": {"name": "s-shape", "description": "tube bending into an S: two opposite arcs",
-                "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0}},
+                "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
+                "load": {"pressure_kpa": 60.0},
+                "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0,
+                              "weight_tangent": 10.0},
+                "optimiser": {"method": "gcmma", "max_iter": 200}},
     "c-shape-3d": {"name": "c-shape-3d",
                    "description": "3D C: the bending plane turns from xz to yz at mid-length",
-                   "objective": {"kind": "centreline", "curve": "3d-c", "angle_deg": 60.0}},
+                   "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
+                   "load": {"pressure_kpa": 60.0},
+                   "objective": {"kind": "centreline", "curve": "3d-c", "angle_deg": 60.0,
+                                 "weight_tangent": 10.0},
+                   "optimiser": {"method": "gcmma", "max_iter": 200}},
     "ring-saddle": {"name": "ring-saddle", "description": "a torus inflating into a saddle (seed S6)",
-                    "geometry": {"kind": "ring"}, "objective": {"kind": "saddle", "height": 3.0}},
+                    "geometry": {"kind": "ring"}, "objective": {"kind": "saddle", "height": 3.0},
+                    "optimiser": {"method": "gcmma", "max_iter": 100}},  # 2.97 of 3 mm
     "twist": {"name": "twist", "description": "tube twisting its tip about the axis",
-              "objective": {"kind": "twist", "angle_deg": 30.0}},
+              "objective": {"kind": "twist", "angle_deg": 30.0},
+              "optimiser": {"method": "gcmma", "max_iter": 40}},  # 30.003° (benchmarks)
 }
 
 # --quick: coarse meshes, few iterations (< 3 min on 2 cores); the tests use the same sizes.
