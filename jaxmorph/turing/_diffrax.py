@@ -23,12 +23,9 @@ than a klujax refactorisation; `solver="klu"` or `"dense"` on request).
 
 from __future__ import annotations
 
-import time
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optimistix as optx
 
 from ._dynamics import diffusion_rate, reaction_rate, steady_residual, vector_field
@@ -133,53 +130,38 @@ def _explicit_chunk(x, t0, dt, n_steps, op, kinetics):
     return sol.ys[-1], sol.stats["num_steps"]
 
 
-def integrate(op, kinetics: Kinetics, x, *, scheme, dt, t_max, chunk, tol, t_min, solver,
-              progress, blowup):
-    """The diffrax branch of `_integrate.simulate` (same arguments, already checked; `x` the
-    initial state). Returns the fields of `RDResult` as a dict."""
+def advancer(op, kinetics: Kinetics, *, scheme, dt, chunk, t_max, tol, t_min, solver):
+    """`(advance, solver used)`: the diffrax chunks of `_integrate.simulate`'s host loop
+    (arguments already checked there). `advance(x, t)` integrates `chunk × dt` model time (up
+    to `t_max`) and returns `(x, t, accepted steps, rejected steps, max |ẋ|, ok, steady event)`;
+    the adaptive run starts each chunk from the previous chunk's mean step."""
     from ._integrate import imex_factory  # the IMEX solvers live with the hand stepper
 
-    t0 = time.perf_counter()
-    t, steps, rejected, history = 0.0, 0, 0, []
-    res, prev, converged, diverged, used = np.inf, np.inf, False, False, None
     tol_j, t_min_j = jnp.asarray(tol, jnp.float64), jnp.asarray(t_min, jnp.float64)
+    used, factory = None, None
     if scheme == "imex":
         # "auto": CG, because the stage matrix changes with every step: at 1 562 nodes a klujax
         # refactorisation + solve costs 5.6 ms, a Jacobi-CG solve 0.6–2 ms (c = 0.5–50)
         factory, used = imex_factory(op, "cg" if solver == "auto" else solver)
     span = chunk * dt  # model time per compiled call (the unit of progress reports)
-    step_guess = dt
-    while t < t_max * (1 - 1e-12):
+    step_guess = [dt]
+
+    def advance(x, t):
         t1 = min(t + span, t_max)
         if scheme == "explicit":
             k = int(round((t1 - t) / dt)) or 1
             x_new, n_done = _explicit_chunk(x, jnp.asarray(t, jnp.float64),
                                             jnp.asarray(dt, jnp.float64), k, op, kinetics)
-            t_new, ok, event = t + k * dt, True, False
-            steps += int(n_done)
+            t_new, acc, rej, ok, event = t + k * dt, int(n_done), 0, True, False
         else:
             x_new, t_new, acc, rej, ok, event = _imex_chunk(
                 x, jnp.asarray(t, jnp.float64), jnp.asarray(t1, jnp.float64),
-                jnp.asarray(step_guess, jnp.float64), t_min_j, tol_j, op, kinetics, factory)
-            t_new, acc, ok, event = float(t_new), int(acc), bool(ok), bool(event)
-            steps += acc
-            rejected += int(rej)
+                jnp.asarray(step_guess[0], jnp.float64), t_min_j, tol_j, op, kinetics, factory)
+            t_new, acc, rej, event = float(t_new), int(acc), int(rej), bool(event)
+            ok = bool(ok) or event
             if acc:
-                step_guess = (t_new - t) / acc  # the next call starts near the current step
+                step_guess[0] = (t_new - t) / acc  # the next call starts near the current step
         res = float(steady_residual(op, kinetics, x_new))
-        big = float(jnp.max(jnp.abs(x_new)))
-        wall = time.perf_counter() - t0
-        history.append((t_new, res, wall))
-        x, t = x_new, t_new
-        if not ((ok or event) and np.isfinite(big) and big < blowup and np.isfinite(res)):
-            diverged = True
-            break
-        if callable(progress):
-            progress(t, res, wall)
-        if event or (scheme == "explicit" and res < tol and res <= prev and t >= t_min):
-            converged = True
-            break
-        prev = res
-    return {"x": np.asarray(x), "t": t, "steps": steps, "rejected": rejected, "solver": used,
-            "residual": res, "converged": converged, "diverged": diverged, "history": history,
-            "seconds": time.perf_counter() - t0}
+        return x_new, t_new, acc, rej, res, ok, event
+
+    return advance, used

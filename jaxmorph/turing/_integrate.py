@@ -373,26 +373,57 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
         if isinstance(op, GridOperator):
             raise ValueError("integrator 'diffrax' runs on a SurfaceOperator; a GridOperator "
                              "uses the hand-written stepper (integrator='hand')")
-        from ._diffrax import integrate
+        from ._diffrax import advancer
 
-        r = integrate(op, kinetics, x, scheme=scheme, dt=dt, t_max=float(t_max),
-                      chunk=int(chunk), tol=float(tol), t_min=float(t_min), solver=solver,
-                      progress=progress, blowup=blowup)
-        return RDResult(U=r["x"][0], V=r["x"][1], t=r["t"], steps=r["steps"], dt=dt,
-                        scheme=scheme, solver=r["solver"], residual=r["residual"],
-                        converged=r["converged"], diverged=r["diverged"],
-                        history=r["history"], seconds=r["seconds"], integrator="diffrax",
-                        rejected=r["rejected"])
-    n_total = int(np.ceil(t_max / dt - 1e-9))
-    used_solver = None
-    if scheme == "imex":
-        solve, used_solver = _imex_solver(op, dt, solver)
+        advance, used_solver = advancer(op, kinetics, scheme=scheme, dt=dt, chunk=int(chunk),
+                                        t_max=float(t_max), tol=float(tol),
+                                        t_min=float(t_min), solver=solver)
+    else:
+        advance, used_solver = _hand_advancer(op, kinetics, scheme, dt, int(chunk),
+                                              float(t_max), solver)
+    # One host loop for both integrators: `advance(x, t)` runs one compiled chunk and returns
+    # `(x, t, accepted steps, rejected steps, max|dx/dt|, ok, steady event)`.
     t0 = time.perf_counter()
-    steps, history, res, converged, diverged = 0, [], np.inf, False, False
+    t, steps, rejected, history, res, converged, diverged = 0.0, 0, 0, [], np.inf, False, False
     prev = np.inf
+    while t < t_max * (1 - 1e-12):
+        x_new, t, k, rej, res, ok, event = advance(x, t)
+        steps, rejected = steps + k, rejected + rej
+        big = float(jnp.max(jnp.abs(x_new)))
+        wall = time.perf_counter() - t0
+        history.append((t, res, wall))
+        x = x_new
+        if not (ok and np.isfinite(big) and big < blowup and np.isfinite(res)):
+            diverged = True
+            break
+        if callable(progress):
+            progress(t, res, wall)
+        # Steady: small and not growing (a pattern still emerging from small noise has a small
+        # but growing rate; two consecutive chunks tell the two apart); diffrax's adaptive run
+        # stops at its steady-state event instead, tested at every step.
+        if event or (res < tol and res <= prev and t >= t_min):
+            converged = True
+            break
+        prev = res
+    x = np.asarray(x)
+    return RDResult(U=x[0], V=x[1], t=t, steps=steps, dt=dt, scheme=scheme,
+                    solver=used_solver, residual=res, converged=converged, diverged=diverged,
+                    history=history, seconds=time.perf_counter() - t0, integrator=integrator,
+                    rejected=rejected)
+
+
+def _hand_advancer(op, kinetics, scheme, dt, chunk, t_max, solver):
+    """`(advance, solver used)` for the fixed-step `lax.scan` chunks of this module (see
+    `simulate`); the time is `steps · dt`, the residual the last step's `max |Δx| / dt`."""
+    n_total = int(np.ceil(t_max / dt - 1e-9))
+    used, solve = None, None
+    if scheme == "imex":
+        solve, used = _imex_solver(op, dt, solver)
     dt_j = jnp.asarray(dt, dtype=jnp.float64)
-    while steps < n_total:
-        k = int(min(chunk, n_total - steps))
+    done = [0]
+
+    def advance(x, t):
+        k = int(min(chunk, n_total - done[0]))
         marker = jnp.zeros(k)  # its static length sets the scan length
         if scheme == "explicit" and isinstance(op, GridOperator):
             x_new, r = _grid_explicit_chunk(x, op, kinetics, dt_j, marker)
@@ -400,25 +431,8 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
             x_new, r = _explicit_chunk(x, op, kinetics, dt_j, marker)
         else:
             x_new, r = _imex_chunk(x, op, kinetics, dt_j, solve, marker)
-        res = float(r)
-        big = float(jnp.max(jnp.abs(x_new)))
-        steps += k
-        wall = time.perf_counter() - t0
-        history.append((steps * dt, res, wall))
-        if not (np.isfinite(big) and big < blowup and np.isfinite(res)):
-            diverged = True
-            x = x_new
-            break
-        x = x_new
-        if callable(progress):
-            progress(steps * dt, res, wall)
-        # Steady: small and not growing (a pattern still emerging from small noise has a small
-        # but growing rate; two consecutive chunks tell the two apart).
-        if res < tol and res <= prev and steps * dt >= t_min:
-            converged = True
-            break
-        prev = res
-    x = np.asarray(x)
-    return RDResult(U=x[0], V=x[1], t=steps * dt, steps=steps, dt=dt, scheme=scheme,
-                    solver=used_solver, residual=res, converged=converged, diverged=diverged,
-                    history=history, seconds=time.perf_counter() - t0)
+        done[0] += k
+        t_new = done[0] * dt if done[0] < n_total else max(done[0] * dt, t_max)
+        return x_new, t_new, k, 0, float(r), True, False
+
+    return advance, used

@@ -239,13 +239,10 @@ def default_pressure_kpa(mesh, thickness, soft) -> float:
     the print's real pressure maximum above it: the S7 tube (R = 10 mm, 1 mm wall, ratio 60)
     gets 2.4 kPa against a maximum ≈ 2.5 kPa, the former quick print (40 × 5 mm) 4.8 kPa
     against ≈ 8.2 kPa; volume control (`control="volume"`) goes on past the maximum."""
-    from ._control import cavity_volume
+    from ..mesh import enclosed_volume, surface_area
 
-    X = jnp.asarray(mesh.points)
-    tri = jnp.asarray(mesh.triangles)
-    e = X[tri]
-    area = 0.5 * jnp.sum(jnp.linalg.norm(jnp.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0]), axis=1))
-    V = abs(float(cavity_volume(tri, X)))
+    area = surface_area(mesh)
+    V = abs(float(enclosed_volume(mesh)))
     if not (V > 0 and float(area) > 0):
         raise ValueError("the default pressure needs a closed surface (enclosed volume > 0); "
                          "pass pressure_kpa (--pressure)")
