@@ -33,9 +33,12 @@ demo: $(STAMP)
 # the heaviest files first (tests/conftest.py, HEAVY_FILES) instead of the most tests first; in
 # two parts with fresh workers each (`--part`, tests/conftest.py: compiled code maps accumulate
 # in a worker up to the kernel's vm.max_map_count).
+# JAXMORPH_TEST_CACHE: the workers share compiled programs through JAX's persistent cache
+# (tests/conftest.py; the same kernels for the same small meshes recur across files).
+TEST_CACHE ?= $(CURDIR)/.pytest_cache/xla
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 1/2 tests && \
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 2/2 tests
+	JAXMORPH_TEST_CACHE=$(TEST_CACHE) $(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 1/2 tests && \
+	JAXMORPH_TEST_CACHE=$(TEST_CACHE) $(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 2/2 tests
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[peers]"

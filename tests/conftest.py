@@ -22,6 +22,15 @@ os.environ.setdefault("JAXMORPH_CACHE_DIR", "off")
 
 import jaxmorph  # noqa: F401  (enables float64)
 
+# `make test` shares compiled programs between its workers and parts through JAX's persistent
+# cache in a directory of the checkout (`JAXMORPH_TEST_CACHE`): test files in different worker
+# processes compile many of the same kernels for the same small meshes. Entries are keyed by
+# the program, the jax version and the flags, so a stale one is never used.
+if os.environ.get("JAXMORPH_TEST_CACHE"):
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAXMORPH_TEST_CACHE"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 

@@ -232,6 +232,13 @@ BAD_INPUTS = {
     "`pattern DIR --refine 12`": (
         lambda t, b: (["pattern", str(b[1]), "-o", str(t / "p"), "--refine", "12"], {}),
         "nodes refined 12 times gives about"),
+    "`verify DIR --refine 12`": (
+        lambda t, b: (["verify", str(_bad_bundle(b, t, lambda p, q: (p, q), "pattern.npz")),
+                       "-o", str(t / "v"), "--refine", "12"], {}),
+        "refine 12: the pattern's 44 nodes refined 12 times give about"),
+    "`sweep --n-circ 400000`": (
+        lambda t, b: (["sweep", "-o", str(t / "s"), "--n-circ", "400000"], {}),
+        "TubeSweep.build: a tube of length 40.0, radius 10.0, n_circ 400000"),
 }
 _NEEDS_BASE = {k for k in BAD_INPUTS if "checkpoint" in k or k.startswith(("`pattern", "`verify"))
                or k == "read-only output directory"}
@@ -359,6 +366,47 @@ def test_sigint_names_the_checkpoint_and_the_resume_command(base, tmp_path, caps
                    f"Resume with: jaxmorph {' '.join(argv)}")
 
 
+def test_a_real_sigint_names_the_checkpoint_and_resume_continues(tmp_path):
+    """Ctrl-C as a user sends it: SIGINT to a running `jaxmorph design` process (arriving
+    wherever the process is, e.g. inside the optimiser's evaluation callback) ends it with
+    status 130 and one line naming the last checkpoint and the resume command; that command
+    then finishes the run."""
+    import signal
+    import subprocess
+    import sys
+
+    cfg = _cfg(tmp_path, "", base=TINY.replace("max_iter = 2", "max_iter = 400"))
+    d = tmp_path / "run"
+    # the suite's compilation cache where there is one (the kernels of the in-process tiny runs)
+    cache = os.environ.get("JAXMORPH_TEST_CACHE")
+    argv = [*(["--cache-dir", cache] if cache else ["--no-cache"]), "design", "c-shape", "-c",
+            str(cfg), "-o", str(d)]
+    p = subprocess.Popen([sys.executable, "-m", "jaxmorph.cli", *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.perf_counter()
+        while not (d / "checkpoint.npz").is_file() and p.poll() is None:
+            assert time.perf_counter() - t0 < 240, "no checkpoint within 240 s"
+            time.sleep(0.05)
+        time.sleep(0.3)  # inside the iterations
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        p.kill()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 130, err[-2000:]
+    assert lines[-1].startswith(f"jaxmorph design: interrupted; the last checkpoint is "
+                                f"{d / 'checkpoint.npz'} (iteration "), lines[-1]
+    assert lines[-1].endswith(f"Resume with: jaxmorph {' '.join(argv)} --resume"), lines[-1]
+    assert "Traceback" not in err
+    k = int(lines[-1].split("(iteration ")[1].split(")")[0])
+    assert 1 <= k < 400
+    # the resume command it names continues from there (with a smaller budget, to finish)
+    rc = cli_main([*argv, "--resume", "--max-iter", str(k + 1), "--quiet"])
+    assert rc == 0
+    assert json.loads((d / "summary.json").read_text())["iterations"] == k + 1
+
+
 def test_interrupt_inside_a_callback_is_recognised(capsys, monkeypatch, tmp_path):
     # Ctrl-C during a jax.pure_callback arrives as a runtime error wrapping KeyboardInterrupt
     import jaxmorph.cli._mesh as M
@@ -369,6 +417,19 @@ def test_interrupt_inside_a_callback_is_recognised(capsys, monkeypatch, tmp_path
 
     e = XlaRuntimeError("INTERNAL: CpuCallback error calling callback: KeyboardInterrupt")
     assert _is_interrupt(e) and not _is_interrupt(RuntimeError("boom"))
+    # jax 0.12 raises it as a ValueError carrying the traceback text (seen with a real SIGINT)
+    wrapped = ValueError("INTERNAL: CpuCallback error calling callback: Traceback (most recent "
+                         "call last):\n  File \"x.py\", line 1, in f\nKeyboardInterrupt: ")
+    assert _is_interrupt(wrapped) and not _is_interrupt(ValueError("KeyboardInterrupt is a word"))
+    # and a failed equilibrium inside the optimiser's callback is a solve failure (saved state,
+    # one line), not an unexplained multi-line error
+    from jaxmorph.design._run import _first_line, _is_solve_failure
+
+    solve = ValueError("INTERNAL: CpuCallback error calling callback: Traceback (most recent "
+                       "call last):\n  File \"x.py\", line 1, in f\n"
+                       "equinox.EquinoxRuntimeError: Newton: no convergence at load 0.5")
+    assert _is_solve_failure(solve) and not _is_solve_failure(ValueError("bad field"))
+    assert _first_line(solve) == "Newton: no convergence at load 0.5"
 
     def boom(*a, **k):
         raise e
@@ -448,6 +509,23 @@ def test_size_guards_refuse_without_building():
     with pytest.raises(ValueError, match="refine 12"):
         turing.check_refine_size(500, 1000, 12)
     assert turing.check_refine_size(500, 1000, 2)["nodes"] == 500 * 16
+
+
+def test_verify_refine_and_sweep_sizes_are_refused_before_allocating(base, tmp_path):
+    """`verify --refine` and the sweep's tube estimate the shell solve's memory first (issue 16
+    item 3): refused in well under a second, the estimate and the fix in the message."""
+    from jaxmorph import sweep, verify
+
+    pat = _bad_bundle(base, tmp_path, lambda p, q: (p, q), "pattern.npz")  # a sound pattern
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=r"refine 12: the pattern's \d+ nodes refined 12 times "
+                       r"give about .* nodes .* GiB \(at least\), but this machine has .*; use a "
+                       r"smaller refine"):
+        verify.verify_pattern(pat, tmp_path / "v", refine=12)
+    with pytest.raises(ValueError, match=r"TubeSweep.build: .* about 1\.27e\+11 nodes .*use fewer"):
+        sweep.TubeSweep.build(n_circ=400_000, length=40.0, radius=10.0)
+    assert time.perf_counter() - t0 < 5.0
+    assert not (tmp_path / "v").exists()
 
 
 def test_bad_meshes_are_refused_by_the_api_naming_entities(base, tmp_path):

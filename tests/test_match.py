@@ -62,6 +62,15 @@ def test_a_tube_matches_itself_and_a_moved_copy_is_off_by_the_motion(tubes):
     assert not far.reached and far.load_kPa == 3.0
     s = far.summary(24.0)
     assert s["reached"] is False and s["rms_over_length"] == pytest.approx(far.rms_mm / 24.0)
+    assert not mt.past_pressure_maximum and s["past_pressure_maximum"] is False
+    # a path through a pressure maximum (3 kPa, then 2.5 kPa): the 20° state at 2.75 kPa comes
+    # after a higher pressure, so pressure control cannot reach it
+    past = match_design(Xf, path, bends, [1.0, 3.0, 2.5], [1.0, 1.1, 1.3], X, design_x,
+                        m.triangles, 20.0)
+    assert past.reached and past.load_kPa == pytest.approx(2.75) and past.past_pressure_maximum
+    # the path's slope dp/dV at the match over the initial one: 1 kPa per 0.1 first (the first
+    # state is not inflated), 1 kPa per 0.2 at the 20° state's segment
+    assert mt.path_stiffness_ratio == pytest.approx(0.5)
 
 
 def test_match_refuses_a_mesh_of_another_tube(tubes):
@@ -70,3 +79,61 @@ def test_match_refuses_a_mesh_of_another_tube(tubes):
     with pytest.raises(ValueError, match="does not lie on the design's reference surface"):
         match_design(other, other[None], [0.0], [1.0], [1.0], np.asarray(m.points),
                      np.asarray(m.points), m.triangles, 0.0)
+
+
+def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
+    """`verify.matched_load` (the load `jaxmorph refine` works at by default): a half-stiff
+    print's "design" is its own pressure-controlled state at 3 kPa; following the print by
+    volume control, the matched load is 3 kPa to the linear interpolation between the volume
+    steps, where the two shapes agree."""
+    from jaxmorph import materials, refine, verify
+
+    m, _ = tubes
+    X = np.asarray(m.points)
+    c = X[np.asarray(m.triangles)].mean(1)
+    phase = (c[:, 0] > 0).astype(int)
+    ps, states, bend, _, _ = verify.inflate_pattern(m, phase, [1.5e-3, 3e-3], thickness=1.0)
+    assert ps[-1] == pytest.approx(3e-3) and bend[-1] > 1.0  # it bends: the match is not trivial
+    target = (X, np.asarray(states[-1].x), np.asarray(m.triangles), float(bend[-1]), 3.0, 1.0)
+    mt = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=6.0, steps=6)
+    assert mt.reached and not mt.past_pressure_maximum
+    assert mt.bend_deg == pytest.approx(bend[-1], rel=1e-9)
+    assert mt.load_kPa == pytest.approx(3.0, rel=0.02), mt.load_kPa
+    assert mt.rms_mm < 0.01 * float(np.sqrt(np.mean(np.sum((states[-1].x - X) ** 2, 1))))
+    assert 0.3 < mt.path_stiffness_ratio <= 1.0  # well below this tube's pressure maximum
+    # refine's load: a given pressure as it is; no design recorded: the geometry's default
+    meta = {"design": {"directory": None}}
+    assert refine.verification_load(m, phase, meta, pressure_kpa=3.0) == {
+        "pressure_kPa": 3.0, "source": "given"}
+    geo = refine.verification_load(m, phase, meta, thickness=0.5)
+    assert geo["source"] == "geometry"
+    assert geo["pressure_kPa"] == pytest.approx(
+        verify.default_pressure_kpa(m, 0.5, materials.SOFT))
+
+
+def test_refine_refuses_a_matched_load_near_the_pressure_maximum(tubes, monkeypatch):
+    """Pressure-controlled refinement is refused where the print's pressure–volume path has gone
+    flat (slope below `refine.LIMIT_POINT_SLOPE` of its initial value) or past its maximum."""
+    from jaxmorph import refine, verify
+    from jaxmorph.refine import _run
+
+    m, _ = tubes
+    meta = {"design": {"directory": "somewhere"}}
+    X = np.asarray(m.points)
+    monkeypatch.setattr(_run, "pattern_design", lambda meta: (X, X, m.triangles, 20.0, 60.0))
+
+    def fake(ratio, past=False):
+        return lambda *a, **k: verify.Match(True, 7.28, 1.63, 20.0, 20.0, 1.0, 2.0, X, X[:, 0],
+                                             X, past, ratio)
+
+    monkeypatch.setattr(_run, "matched_load", fake(0.09))
+    with pytest.raises(ValueError, match=r"flat top of its pressure–volume path \(dp/dV there "
+                       r"is 9 % of its initial value"):
+        refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+    monkeypatch.setattr(_run, "matched_load", fake(0.5, past=True))
+    with pytest.raises(ValueError, match="only past its pressure maximum"):
+        refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+    monkeypatch.setattr(_run, "matched_load", fake(0.5))
+    load = refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+    assert load["source"] == "matched" and load["pressure_kPa"] == 7.28
+    assert load["matched"]["path_stiffness_ratio"] == 0.5

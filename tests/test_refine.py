@@ -110,9 +110,10 @@ def test_refine_cli_improves_the_smooth_objective_and_writes_a_pattern(pattern_d
     toml.write_text('[geometry]\nlength = 40.0\nradius = 5.0\nn_circ = 8\n'
                     '[objective]\nkind = "centreline"\ncurve = "arc"\nangle_deg = 60.0\n')
     out = tmp_path / "refined"
-    # at 2 kPa, the load these checks were set up at (the default follows the geometry now)
+    # at 2 kPa, the load these checks were set up at (the default is the matched load now), and
+    # the forward fixture's relaxation time: its compiled evaluation is reused
     rc = main(["refine", str(d), "-o", str(out), "--problem", str(toml), "--iterations", "2",
-               "--no-steady", "--quiet", "--pressure", "2"])
+               "--no-steady", "--quiet", "--pressure", "2", "--t-relax", "100"])
     assert rc == 0
     s = json.loads((out / "refine.json").read_text())
     assert s["smooth_J_best"] <= s["smooth_J_initial"]
@@ -127,7 +128,7 @@ def test_refine_cli_improves_the_smooth_objective_and_writes_a_pattern(pattern_d
     assert load_bundle(out / "pattern.npz").fields["rotation_deg"].shape == (m.n_nodes,)
     # the checkpoint lets a second call resume (it only re-evaluates the final iterate)
     rc = main(["refine", str(d), "-o", str(out), "--problem", str(toml), "--iterations", "2",
-               "--no-steady", "--quiet", "--resume", "--pressure", "2"])
+               "--no-steady", "--quiet", "--resume", "--pressure", "2", "--t-relax", "100"])
     assert rc == 0
 
 

@@ -175,3 +175,4 @@ def test_run_cli_bad_config_is_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "presure_kpa" in err and "pressure_kpa" in err
     assert not (tmp_path / "o").exists()
+

@@ -99,8 +99,9 @@ _SCRIPT = textwrap.dedent("""
 def test_sharded_sweep_equals_unsharded(tmp_path):
     """`jaxmorph sweep` on 4 host CPU devices (5 angles padded to 8, 2 per device) gives the
     numbers of the plain vmap on one device; files written."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu")
+    # the suite's XLA flags (conftest: -O0) plus four host devices
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     p = subprocess.run([sys.executable, "-c", _SCRIPT, str(tmp_path)], env=env,
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]

@@ -107,8 +107,12 @@ def _one_line(e: BaseException) -> str:
 
 
 def _is_interrupt(e: BaseException) -> bool:
-    # Ctrl-C inside a jax.pure_callback surfaces as a runtime error that wraps the interrupt
-    return "KeyboardInterrupt" in str(e) and type(e).__name__.endswith("RuntimeError")
+    # Ctrl-C inside a jax.pure_callback surfaces as an error that wraps the interrupt: a
+    # runtime error, or (jax 0.12, measured with a real SIGINT) a ValueError "INTERNAL:
+    # CpuCallback error calling callback: Traceback ... KeyboardInterrupt"
+    text = str(e)
+    return "KeyboardInterrupt" in text and (type(e).__name__.endswith("RuntimeError")
+                                            or "CpuCallback error" in text)
 
 
 def main(argv=None) -> int:
@@ -140,7 +144,10 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:  # bad input: one clear line, no traceback
         if args.debug:
             raise
-        print(f"{name}: error: {e}", file=sys.stderr)
+        if _is_interrupt(e):
+            print(_interrupted(args, argv), file=sys.stderr)
+            return 130
+        print(f"{name}: error: {_one_line(e)}", file=sys.stderr)
         return 1
     except Exception as e:  # noqa: BLE001 - never a traceback without --debug
         if args.debug:

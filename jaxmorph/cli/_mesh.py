@@ -72,7 +72,8 @@ def check_mesh_size(geometry: dict, memory=None) -> float:
     """Refuse a mesh whose estimated size (`design.geometry_nodes` for tubes and rings, or
     `geometry["nodes"]`) will not fit in `memory` (default: the machine's), before generating.
     Returns the node estimate."""
-    from ..design import format_gib, geometry_nodes, machine_memory
+    from ..design import geometry_nodes
+    from ..linalg import format_gib, machine_memory
 
     nodes = geometry["nodes"] if "nodes" in geometry else geometry_nodes(geometry)
     mem = machine_memory() if memory is None else memory

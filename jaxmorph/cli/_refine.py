@@ -15,7 +15,8 @@ def register(sub):
         "fibre field steering the reaction–diffusion system; each evaluation runs --t-relax "
         "model time of explicit reaction–diffusion steps from the pattern's steady state, "
         "thresholds smoothly at 50 %% stiff area, inflates the two Neo-Hookean materials to "
-        "--pressure kPa and measures the design's centreline target error; its gradient comes "
+        "--pressure kPa (default: the print's matched load, where it bends as far as the design "
+        "at its own load case) and measures the design's centreline target error; its gradient comes "
         "from reverse-mode autodiff through all of it. MMA runs --iterations iterations with a "
         "checkpoint per iteration (--resume continues). The target comes from the design "
         "directory recorded in the pattern (or --case/--problem). OUT is a pattern directory "
@@ -44,8 +45,9 @@ def register(sub):
     p.add_argument("--filter-radius", type=float, default=2.0,
                    help="Helmholtz filter radius of the rotation field, mm (default 2; 0 = none)")
     p.add_argument("--pressure", type=float, default=None,
-                   help="verification pressure, kPa (default as 'jaxmorph verify': mu_soft t / R "
-                   "of the geometry)")
+                   help="pressure, kPa (default: the print's matched load, found by volume "
+                   "control as in 'jaxmorph verify'; mu_soft t / R of the geometry when the "
+                   "pattern's design directory no longer exists)")
     p.add_argument("--thickness", type=float, default=1.0, help="wall thickness, mm (default 1)")
     p.add_argument("--ratio", type=float, default=None,
                    help="stiff/soft modulus ratio (default: the S7 presets, ≈ 60)")
@@ -73,7 +75,7 @@ def run(args):
                               t_relax=args.t_relax, filter_radius=args.filter_radius,
                               steady=not args.no_steady, resume=args.resume,
                               progress=None if args.quiet else sys.stderr)
-    keys = ("case", "iterations", "evaluations", "before", "after", "after_steady",
+    keys = ("case", "pressure_kPa", "pressure_source", "iterations", "evaluations", "before", "after", "after_steady",
             "improvement_rms", "seconds")
     print(json.dumps({"output": args.output, **{k: s[k] for k in keys if k in s}}, indent=2))
     return 0

@@ -64,6 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import mesh as _mesh, tube as _tube
+from ..linalg import format_gib, machine_memory, shell_memory
 from ._curves import CURVE_POINTS, UNITS, check_points, finite_points, prepare_curve, read_curve
 from ._objectives import (CentrelineTarget, NodeDisplacement, NodeDistance, Scaled,
                           TargetDisplacements, TargetPositions, tube_shape_objective)
@@ -563,28 +564,11 @@ def geometry_nodes(g: dict) -> float:
 
 def estimate_size(p: DesignProblem) -> dict:
     """Memory estimate of a problem from its geometry alone (no mesh is built): `nodes`,
-    `elements`, `dofs` (5 per node), `nnz` (non-zeros of the tangent: 5 × 5 blocks, 7 per node
-    row on a triangle mesh), `bytes` (tangent and a sparse factorisation with 10× fill, 12
-    bytes per entry, plus 15 × 15 element matrices in float64, two elements per node). A lower
-    bound of what the solve needs."""
+    `elements` (two per node), `dofs` (5 per node), `nnz` (non-zeros of the tangent), `bytes`
+    (`linalg.shell_memory`: tangent and a sparse factorisation with 10× fill, plus the element
+    matrices). A lower bound of what the solve needs."""
     nodes = geometry_nodes(p.geometry)
-    nnz = 25.0 * 7.0 * nodes
-    elements = 2.0 * nodes
-    total = nnz * 12.0 * 11.0 + elements * 15 * 15 * 8.0
-    return {"nodes": nodes, "elements": elements, "dofs": 5.0 * nodes, "nnz": nnz,
-            "bytes": total}
-
-
-def machine_memory() -> int | None:
-    """Physical memory of this machine in bytes (None where the OS does not say)."""
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def format_gib(b):
-    return f"{b / 2**30:.3g} GiB"
+    return shell_memory(nodes, 2.0 * nodes)
 
 
 def check_problem_size(p: DesignProblem, memory: int | None = None) -> dict:

@@ -425,6 +425,16 @@ class DesignSolveError(ValueError):
 _SOLVE_ERRORS = ("EquinoxRuntimeError", "JaxRuntimeError", "XlaRuntimeError", "ConvergenceError")
 
 
+def _is_solve_failure(e) -> bool:
+    """A failed equilibrium: one of `_SOLVE_ERRORS`, raised directly or, from an evaluation
+    inside the optimiser's `jax.pure_callback`, wrapped in jax's "CpuCallback error" (a
+    ValueError in jax 0.12 whose text holds the original traceback)."""
+    if type(e).__name__ in _SOLVE_ERRORS:
+        return True
+    text = str(e)
+    return "CpuCallback error" in text and any(f"{n}:" in text for n in _SOLVE_ERRORS)
+
+
 def _first_line(e) -> str:
     """The message of an error in one line: for a runtime error carrying a traceback text (as
     Equinox's do), its `...Error: message` line, else the first line."""
@@ -443,7 +453,7 @@ def _raise_solve_failure(problem, ev, x, out, error):
     to find the last converged load, whose state is written to `out/failed_state.vtu` (with
     displacements) and `out/failed_state.npz` (bundle: `x`, `displacement`, `a`; metadata:
     load factor, pressure, Newton's reason)."""
-    if "KeyboardInterrupt" in str(error) or type(error).__name__ not in _SOLVE_ERRORS or x is None:
+    if "KeyboardInterrupt" in str(error) or not _is_solve_failure(error) or x is None:
         raise error
     P = float(problem.load["pressure_kpa"])
     nw = problem.newton

@@ -14,10 +14,10 @@ deformed_shapes.png`, `report.md` (relative links to the figures) and `summary.j
 """
 
 from ._config import QUICK, STAGE_SCHEMA, RunConfig, config_from_dict, load_config
-from ._report import FIGURES, REFINE_FIGURES, shapes_figure, write_report
+from ._report import FIGURES, REFINE_FIGURES, overlay_figure, shapes_figure, write_report
 from ._run import STAGE_FILES, STAGES, design_resumable, run_pipeline, stage_finished
 
 __all__ = ["QUICK", "STAGE_SCHEMA", "RunConfig", "config_from_dict", "load_config", "FIGURES",
            "REFINE_FIGURES",
-           "shapes_figure", "write_report", "STAGE_FILES", "STAGES", "run_pipeline",
+           "shapes_figure", "overlay_figure", "write_report", "STAGE_FILES", "STAGES", "run_pipeline",
            "stage_finished", "design_resumable"]

@@ -45,9 +45,11 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "match": (bool, True, None),
     },
     # Beyond the paper (jaxmorph.refine): off unless iterations > 0; the verification then
-    # inflates the refined pattern (at [verify]'s pressure, thickness and ratio).
+    # inflates the refined pattern. The refinement works at `pressure_kpa` (None: the print's
+    # matched load, `refine.verification_load`) with [verify]'s thickness and ratio.
     "refine": {
         "iterations": (int, 0, "n>=0"),
+        "pressure_kpa": ((int, float), None, "positive"),
         "max_angle_deg": ((int, float), 45.0, "positive"),
         "move": ((int, float), 0.1, "positive"),
         "method": (str, "mma", ("mma", "gcmma")),

@@ -1,4 +1,5 @@
-"""The run's Markdown report and the deformed-shape figure."""
+"""The run's Markdown report and its two 3-D figures (the deformed shapes; the target, design
+and print overlaid)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ FIGURES = {  # report section -> file, relative to the run directory
     "Deformed shapes (two-material pattern vs orientation design)": "figures/deformed_shapes.png",
     "Bend angle vs pressure (S8)": "verify/bend_angle.png",
     "Bend angle vs load / matched load (design at its load case, print)": "verify/bend_normalised.png",
+    "Target, design and print (3-D overlay; the print at the matched load)":
+        "figures/target_design_print.png",
 }
 REFINE_FIGURES = {  # only when the refine stage ran
     "Refined pattern (before / after, unrolled surface)": "refine/before_after.png",
@@ -90,6 +93,70 @@ def shapes_figure(run_dir) -> Path | None:
         ax.set_zlim(mid[2] - half, mid[2] + half)
     fig.subplots_adjust(left=0.0, right=0.97, bottom=0.02, top=0.88, wspace=0.05)
     out = run_dir / "figures" / "deformed_shapes.png"
+    out.parent.mkdir(exist_ok=True)
+    io.save_figure(fig, out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def overlay_figure(run_dir, problem) -> Path | None:
+    """`figures/target_design_print.png`: the target, the design and the print in one 3-D
+    frame — the target centreline (black line, for centreline and twist objectives), the
+    design's deformed surface at its own load case (blue, `design/deformed.vtu`) and the
+    print's shape at the matched load (orange, `verify/matched.vtu`, when the verification
+    matched it), viewed along +y (the xz bending plane of the C and S) and along +x (the 3-D
+    C's second plane). Returns the path, or None without a design shape."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import meshio
+
+    run_dir = Path(run_dir)
+    own = run_dir / "design" / "deformed.vtu"
+    if not own.is_file():
+        return None
+    surfaces = [(meshio.read(own), "design (own load case)", (0.2, 0.4, 0.85, 0.35))]
+    matched = run_dir / "verify" / "matched.vtu"
+    if matched.is_file():
+        surfaces.append((meshio.read(matched), "print (matched load)", (0.95, 0.5, 0.1, 0.45)))
+    curve = None
+    o, g = problem.objective, problem.geometry
+    if g["kind"] == "tube" and o["kind"] in ("centreline", "twist"):
+        from ..design import target_curve
+
+        curve = np.asarray(target_curve(o, float(g["length"])))
+    pts = [m.points for m, _, _ in surfaces] + ([curve] if curve is not None else [])
+    lo, hi = np.min([p.min(0) for p in pts], 0), np.max([p.max(0) for p in pts], 0)
+    mid, half = (lo + hi) / 2, (hi - lo).max() / 2
+    fig = plt.figure(figsize=(11, 5.5))
+    for k, (elev, azim, view) in enumerate(((0, -90, "along +y (xz plane)"),
+                                            (0, 0, "along +x (yz plane)"))):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        ax.set_proj_type("ortho")
+        for m, label, colour in surfaces:
+            tri = m.cells_dict["triangle"]
+            ax.plot_trisurf(m.points[:, 0], m.points[:, 1], m.points[:, 2], triangles=tri,
+                            color=colour[:3], alpha=colour[3], linewidth=0.0, shade=True)
+            ax.plot([], [], color=colour[:3], lw=6, alpha=0.6, label=label)
+        if curve is not None:
+            ax.plot(curve[:, 0], curve[:, 1], curve[:, 2], "k-", lw=2.5, label="target centreline")
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] - half, mid[1] + half)
+        ax.set_zlim(mid[2] - half, mid[2] + half)
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_zlabel("z (mm)")
+        if k == 0:  # the depth axis of each view carries no labels
+            ax.set_xlabel("x (mm)")
+            ax.set_yticklabels([])
+        else:
+            ax.set_ylabel("y (mm)")
+            ax.set_xticklabels([])
+        ax.set_title(f"view {view}", fontsize=9)
+        if k == 0:
+            ax.legend(loc="upper left", fontsize=8)
+    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.02, top=0.92, wspace=0.05)
+    out = run_dir / "figures" / "target_design_print.png"
     out.parent.mkdir(exist_ok=True)
     io.save_figure(fig, out, dpi=110)
     plt.close(fig)

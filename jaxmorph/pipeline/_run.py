@@ -127,7 +127,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
         elif stage == "refine":
             r, v = config.refine, config.verify
             refine.refine_pattern(out / "pattern", d, problem=config.problem,
-                                  pressure_kpa=v["pressure_kpa"], thickness=v["thickness"],
+                                  pressure_kpa=r["pressure_kpa"], thickness=v["thickness"],
                                   ratio=v["ratio"], iterations=r["iterations"],
                                   max_angle_deg=r["max_angle_deg"], move=r["move"],
                                   method=r["method"],
@@ -148,9 +148,10 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                                   == "tube" else None, match=v["match"])
         seconds[stage] = round(time.perf_counter() - ts, 2)
         _mark(out, stage, hashes[stage], True, cfg[stage], seconds[stage])
-    from ._report import shapes_figure, write_report
+    from ._report import overlay_figure, shapes_figure, write_report
 
     shapes_figure(out)
+    overlay_figure(out, config.problem)
     summary = collect_summary(out, config, hashes, done, seconds)
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     io.write_json(out / "summary.json", summary, default=float)

@@ -15,15 +15,17 @@ minimised with MMA:
 - `refine_pattern` (`jaxmorph refine`): MMA with checkpoints, and the printed (0/1) pattern's
   target error before and after (`printed_error`), written as a new pattern directory that
   `jaxmorph verify` and `jaxmorph export` read.
+- `verification_load(mesh, phase, meta)`: the load refinement works at, by default the print's
+  matched load (`verify.matched_load`: where it bends as far as the design at its own load).
 - `target_objective(problem, mesh)`: the design's centreline target on the pattern mesh;
   `problem_of_pattern(meta)` (the Turing model of a pattern: `turing.model_from_metadata`).
 """
 
 from ._forward import PatternForward, loss, value_and_grad
-from ._run import (CHECKPOINT, build_forward, printed_error, problem_of_pattern, refine_pattern,
-                   target_objective)
+from ._run import (CHECKPOINT, LIMIT_POINT_SLOPE, build_forward, printed_error,
+                   problem_of_pattern, refine_pattern, target_objective, verification_load)
 from ._smooth import area_level, mixed_law, smooth_phase
 
-__all__ = ["CHECKPOINT", "PatternForward", "loss", "value_and_grad", "build_forward",
-           "printed_error", "problem_of_pattern", "refine_pattern", "target_objective",
-           "area_level", "mixed_law", "smooth_phase"]
+__all__ = ["CHECKPOINT", "LIMIT_POINT_SLOPE", "PatternForward", "loss", "value_and_grad",
+           "build_forward", "printed_error", "problem_of_pattern", "refine_pattern", "target_objective",
+           "verification_load", "area_level", "mixed_law", "smooth_phase"]

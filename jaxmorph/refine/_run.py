@@ -7,7 +7,10 @@ fibre field that steers the reaction–diffusion system; the objective is the de
 target error (the arc-length `CentrelineTarget` of the C/S/3D-C cases' target curve,
 `design.section_targets`, rebuilt on the pattern mesh: its RMS is the reported `rms_mm`; the
 design stage itself scores with the curve objective, `design.tube_shape_objective`) of the
-two-material Neo-Hookean tube at the verification pressure. Gradients by reverse-mode autodiff
+two-material Neo-Hookean tube at the design's own load case: the print's **matched load**
+(`verify.matched_load`, the load at which the printed pattern bends as far as the design does
+at its pressure, the rule `jaxmorph verify` compares them by), or `verify.default_pressure_kpa`
+of the geometry when the pattern names no design that still exists. Gradients by reverse-mode autodiff
 through the smooth threshold, the reaction–diffusion steps and the implicit-differentiation
 VJP of the shell equilibrium (`PatternForward`); MMA (`optim.MMA`, host loop with a checkpoint
 per iteration, `resume`).
@@ -37,10 +40,15 @@ from ..mesh import TriMesh, node_normals
 from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metadata,
                       simulate, steady_residual, surface_operator, threshold, write_pattern)
 from ..turing import padded_layout, pattern_from_state
-from ..verify import default_pressure_kpa, read_pattern, two_phase
+from ..verify import default_pressure_kpa, matched_load, pattern_design, read_pattern, two_phase
 from ._forward import PatternForward, padded_stiffness, relaxed, value_and_grad
 
 REFINE_FILE = "refine.json"
+# Refinement is pressure-controlled: at a matched load where the print's pressure–volume slope
+# has fallen below this fraction of its initial value it is refused. Measured on the quick
+# C-shape print (1 410 nodes): matched at 7.28 kPa (V/V0 = 1.63), with the slope at about 9 %
+# of the initial one, the first MMA trial's Newton solve was still cutting back after 6 minutes.
+LIMIT_POINT_SLOPE = 0.25
 CHECKPOINT = "refine_checkpoint.npz"
 
 
@@ -205,17 +213,18 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
             raise ValueError(f"ratio must be > 0, got {ratio!r}")
         soft = stiff.scaled(1.0 / float(ratio))
     fraction = float((meta.get("threshold") or {}).get("target_fraction", 0.5))
-    if pressure_kpa is None:
-        pressure_kpa = default_pressure_kpa(mesh, thickness, soft)
-    elif not (np.isfinite(pressure_kpa) and pressure_kpa > 0):
+    if pressure_kpa is not None and not (np.isfinite(pressure_kpa) and pressure_kpa > 0):
         raise ValueError(f"pressure_kpa must be > 0, got {pressure_kpa!r}")
+    out = Path(out_dir)
+    say = (lambda s: print(f"[refine] {s}", file=progress, flush=True)) if progress else (lambda s: None)
+    load = verification_load(mesh, phase0, meta, thickness=thickness, stiff=stiff, soft=soft,
+                             pressure_kpa=pressure_kpa, progress=say)
+    pressure_kpa = load["pressure_kPa"]
     fwd = build_forward(mesh, U, V, fibre, model, objective, pressure=pressure_kpa * 1e-3,
                         thickness=thickness, stiff=stiff, soft=soft, t_relax=t_relax,
                         filter_radius=filter_radius, fraction=fraction)
     tip = tube.tip_ring(mesh)
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    say = (lambda s: print(f"[refine] {s}", file=progress, flush=True)) if progress else (lambda s: None)
 
     before, _ = printed_error(fwd, phase0, tip)
     say(f"printed pattern before: J {before['J']:.4f}, centreline RMS {before['rms_mm']:.3f} mm, "
@@ -239,6 +248,7 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
         f"bend {after['bend_deg']:.2f}°")
     summary = {"pattern": str(pattern_dir), "case": problem.name, "nodes": mesh.n_nodes,
                "triangles": mesh.n_elements, "pressure_kPa": float(pressure_kpa),
+               "pressure_source": load["source"], "matched": load.get("matched"),
                "thickness_mm": float(thickness), "modulus_ratio": float(stiff.C10 / soft.C10),
                "method": method, "iterations": int(sol.iterations),
                "evaluations": len(ev.records),
@@ -264,6 +274,52 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     summary["seconds"] = round(time.perf_counter() - t_start, 2)
     io.write_text(out / REFINE_FILE, json.dumps(summary, indent=2))
     return summary
+
+
+def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF,
+                      soft=materials.SOFT, pressure_kpa=None, progress=None) -> dict:
+    """The load refinement inflates the print at. **Returns** `{"pressure_kPa", "source"}`
+    (+ `"matched"`: the `verify.Match` summary): `pressure_kpa` when given (source `"given"`);
+    else the print's matched load (`verify.matched_load` against `verify.pattern_design(meta)`,
+    source `"matched"`), the load at which the printed `phase` bends as far as the design at its
+    own load case; else (no design recorded, or it no longer exists) `default_pressure_kpa` of
+    the geometry (source `"geometry"`). A matched state past the print's pressure maximum, or
+    near it (path slope below `LIMIT_POINT_SLOPE` of the initial one), is out of reach of the
+    refinement's pressure-controlled inflation: `ValueError` (pass a pressure). `progress(str)` gets one line per decision."""
+    say = progress if progress is not None else (lambda s: None)
+    if pressure_kpa is not None:
+        return {"pressure_kPa": float(pressure_kpa), "source": "given"}
+    target = pattern_design(meta)
+    if target is None:
+        p = default_pressure_kpa(mesh, thickness, soft)
+        say(f"no design to match (the pattern names none that still exists): refining at "
+            f"{p:.3g} kPa, mu_soft t / R of the geometry (--pressure to choose)")
+        return {"pressure_kPa": p, "source": "geometry"}
+    say(f"finding the print's matched load (volume control until it bends "
+        f"{target[3]:.2f}° as the design does at {target[4]:g} kPa)")
+    m = matched_load(mesh, phase, target, thickness=thickness, stiff=stiff, soft=soft,
+                     progress=lambda s: say(f"  {s}"))
+    L = float(np.ptp(np.asarray(target[0]), axis=0).max())
+    if m.past_pressure_maximum:
+        raise ValueError(f"the print bends as far as the design ({m.design_bend_deg:.2f}°) only "
+                         f"past its pressure maximum (at {m.load_kPa:.3g} kPa, V/V0 = "
+                         f"{m.volume_ratio:.3f}): the refinement's pressure-controlled inflation "
+                         "cannot reach that state; pass a pressure (--pressure) below the maximum")
+    if m.reached and m.path_stiffness_ratio < LIMIT_POINT_SLOPE:
+        raise ValueError(
+            f"the print's matched load, {m.load_kPa:.3g} kPa (V/V0 = {m.volume_ratio:.3f}), lies "
+            f"on the flat top of its pressure–volume path (dp/dV there is "
+            f"{100 * m.path_stiffness_ratio:.0f} % of its initial value: a pressure maximum is "
+            "near), where the refinement's pressure-controlled inflation is ill-conditioned (a "
+            "small change of the pattern has no equilibrium at that pressure); pass a lower "
+            "pressure (--pressure, [refine] pressure_kpa)")
+    if m.reached:
+        say(f"matched load {m.load_kPa:.3g} kPa (V/V0 = {m.volume_ratio:.3f}): print vs design "
+            f"RMS {m.rms_mm:.3f} mm there")
+    else:
+        say(f"the print never bends as far as the design (at most {m.bend_deg:.2f}° of "
+            f"{m.design_bend_deg:.2f}°): refining at its last state's load, {m.load_kPa:.3g} kPa")
+    return {"pressure_kPa": m.load_kPa, "source": "matched", "matched": m.summary(L)}
 
 
 def _read_V(pattern_dir, n):

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import materials, mesh as meshlib, shell, tube
+from .. import linalg, materials, mesh as meshlib, shell, tube
 from ..linalg import DenseLU
 from ..sensitivity import NewtonOptions, equilibrium_with_info
 from ._theory import _check_winding, thin_wall_tube
@@ -98,6 +98,15 @@ class TubeSweep(eqx.Module):
                 raise ValueError(f"TubeSweep.build: {name} must be finite and > 0, got {v!r}")
         if thickness >= radius:
             raise ValueError(f"TubeSweep.build: thickness ({thickness}) must be < radius ({radius})")
+        from ..design import geometry_nodes
+
+        nodes = geometry_nodes({"kind": "tube", "length": length, "radius": radius,
+                                "n_circ": n_circ, "n_axial": n_axial})
+        est = linalg.shell_memory(nodes, 2.0 * nodes)  # before the mesh is generated
+        linalg.check_memory(est["bytes"], f"TubeSweep.build: a tube of length {length}, radius "
+                            f"{radius}, n_circ {n_circ}, n_axial {n_axial} has about "
+                            f"{nodes:.3g} nodes ({est['dofs']:.3g} DOFs)",
+                            "use fewer nodes (n_circ, n_axial)")
         c = materials.rule_of_mixtures() if constants is None else constants
         m = meshlib.closed_tube(length=length, radius=radius, n_circ=n_circ, n_axial=n_axial)
         model = shell.ShellModel.build(m, tube.boundary_conditions(m))

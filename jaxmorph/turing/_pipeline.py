@@ -108,12 +108,12 @@ def check_refine_size(n_nodes: int, n_triangles: int, refine: int, memory: int |
     """Refuse `refine` midpoint subdivisions whose estimated memory (each level: 4x triangles,
     ~4x nodes) exceeds `memory` (default: this machine's physical memory), before subdividing.
     Returns the estimate dict (`nodes`, `triangles`, `bytes`)."""
-    from ..design import _problem
+    from ..linalg import machine_memory
 
     f = 4.0 ** int(refine)
     est = {"nodes": n_nodes * f, "triangles": n_triangles * f}
     est["bytes"] = est["nodes"] * _RD_BYTES_PER_NODE + est["triangles"] * _RD_BYTES_PER_TRIANGLE
-    mem = _problem.machine_memory() if memory is None else memory
+    mem = machine_memory() if memory is None else memory
     if mem is not None and est["bytes"] > mem:
         raise ValueError(
             f"refine {refine}: {n_nodes} nodes refined {refine} times gives about "

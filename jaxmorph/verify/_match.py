@@ -79,7 +79,11 @@ class Match:
     `volume_ratio` there (interpolated); `bend_deg` (the print's, = `design_bend_deg` when
     reached); `rms_mm`, `max_mm` the pointwise distance between the two surfaces; `x` `(P, 3)`
     the print's matched shape; `distance` `(P,)` per print node; `design_x` `(P, 3)` the
-    design's surface at the print's nodes."""
+    design's surface at the print's nodes; `past_pressure_maximum` True when the matched state
+    lies beyond a pressure maximum of the print's path (a higher pressure came before it:
+    pressure control cannot reach it, only volume control); `path_stiffness_ratio` the slope
+    dp/dV of the print's pressure–volume path at the matched state over its initial slope (1 on
+    a linear path, → 0 towards a pressure maximum; NaN when the volumes do not tell)."""
 
     reached: bool
     load_kPa: float
@@ -91,13 +95,17 @@ class Match:
     x: np.ndarray
     distance: np.ndarray
     design_x: np.ndarray
+    past_pressure_maximum: bool = False
+    path_stiffness_ratio: float = float("nan")
 
     def summary(self, length_mm: float) -> dict:
         """The scalar fields (JSON-able), with `rms_over_length` for a tube of `length_mm`."""
         return {"rule": "bend angle (S8)", "reached": self.reached, "load_kPa": self.load_kPa,
                 "volume_ratio": self.volume_ratio, "bend_deg": self.bend_deg,
                 "design_bend_deg": self.design_bend_deg, "rms_mm": self.rms_mm,
-                "max_mm": self.max_mm, "rms_over_length": self.rms_mm / length_mm}
+                "max_mm": self.max_mm, "rms_over_length": self.rms_mm / length_mm,
+                "past_pressure_maximum": self.past_pressure_maximum,
+                "path_stiffness_ratio": self.path_stiffness_ratio}
 
 
 def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, design_triangles,
@@ -127,8 +135,28 @@ def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, desig
         k, t = hit
     x = lerp(xs, k, t)
     d = np.linalg.norm(x - dx, axis=1)
-    return Match(reached=hit is not None, load_kPa=float(lerp(np.asarray(pressures_kpa), k, t)),
+    p = np.asarray(pressures_kpa, float)
+    load = float(lerp(p, k, t))
+    return Match(reached=hit is not None, load_kPa=load,
                  volume_ratio=float(lerp(np.asarray(volumes), k, t)),
                  bend_deg=float(lerp(np.asarray(bends), k, t)),
                  design_bend_deg=float(design_bend_deg), rms_mm=float(np.sqrt(np.mean(d ** 2))),
-                 max_mm=float(d.max()), x=x, distance=d, design_x=dx)
+                 max_mm=float(d.max()), x=x, distance=d, design_x=dx,
+                 past_pressure_maximum=bool(p[:k + 1].max() > load * (1 + 1e-9)),
+                 path_stiffness_ratio=_slope_ratio(p, np.asarray(volumes, float), k))
+
+
+def _slope_ratio(p, v, k):
+    """dp/dV on the path segment at state `k` (k → k+1, or k−1 → k at the end) over the
+    initial slope (from the unloaded state V/V0 = 1, p = 0, to the first state; the first
+    segment when the first state is not inflated)."""
+    def slope(i, j):
+        dv = v[j] - v[i]
+        return (p[j] - p[i]) / dv if dv != 0 else np.nan
+
+    s0 = p[0] / (v[0] - 1.0) if v[0] > 1.0 else (slope(0, 1) if len(p) > 1 else np.nan)
+    if len(p) < 2:
+        sk = s0
+    else:
+        sk = slope(k, k + 1) if k + 1 < len(p) else slope(k - 1, k)
+    return float(sk / s0) if np.isfinite(s0) and s0 != 0 and np.isfinite(sk) else float("nan")

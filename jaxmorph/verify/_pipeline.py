@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import materials, shell, tube
+from ..linalg import check_memory, shell_memory
 from ..io import atomic_path, check_output_dir, load_bundle, save_figure, write_mesh, write_text
 from ..mesh import TriMesh, unique_edges
 from ._control import inflate_volume
@@ -87,12 +88,23 @@ def _fibre_tensors(fibre):
     return jnp.asarray(np.einsum("ni,nj->nij", f, f))
 
 
+class InflationStopped(ValueError):
+    """Pressure control could not reach the requested pressure. `partial` is what
+    `inflate_pattern` returns for the converged part of the path, `(pressures, states, bend,
+    model, params)` (no states when the first step failed)."""
+
+    def __init__(self, message, partial):
+        super().__init__(message)
+        self.partial = partial
+
+
 def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.STIFF,
                     soft=materials.SOFT, control="pressure", max_volume_ratio=3.0, progress=None,
                     until_bend_deg=None):
     """Inflate the two-material tube. **Returns** `(pressures (MPa), states, bend (deg))` for the
     converged steps (pressure control stops at the last converged step if a pressure maximum is
-    met; volume control follows the path past it until the largest requested pressure, the
+    met, raising `InflationStopped` with that part of the path; volume control follows the
+    path past it until the largest requested pressure, the
     cavity volume `max_volume_ratio · V₀` or, with `until_bend_deg`, the first state bent at
     least that far, whichever comes first). A volume step that fails to converge ends the path
     there: the states so far are returned, not lost."""
@@ -104,14 +116,21 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
     params = model.init_params(law, thickness=thickness, pressure=pmax)
     X = params.X
     if control == "pressure":
-        try:
-            res = shell.solve(model, params, load_factors=pressures / pmax, keep_states=True,
-                              progress=progress)
-            states, lams = res.states, res.load_factors
-        except shell.ConvergenceError as e:
-            raise ValueError(f"pressure control failed ({e}); a pressure maximum? use "
-                             "control='volume'") from e
+        # three halvings per step, not eight: past a pressure maximum every halving is a
+        # failed 25-iteration attempt (minutes on a print), and the path there is kept anyway
+        res = shell.solve(model, params, load_factors=pressures / pmax, keep_states=True,
+                          progress=progress, throw=False, max_cutbacks=3)
+        states, lams = res.states, res.load_factors
         ps = [pmax * l for l in lams]
+        if not res.converged:
+            reason = str(res.reason).splitlines()[0] if str(res.reason).strip() else "no convergence"
+            where = (f"after {1e3 * ps[-1]:.4g} kPa" if states else
+                     f"at the first step ({1e3 * pressures[0]:.4g} kPa)")
+            bend = [float(tube.bend_angle(s.x, X, tip)) for s in states]
+            raise InflationStopped(
+                f"pressure control stopped {where} of {1e3 * pmax:.4g} kPa ({reason}); a pressure "
+                "maximum? use control='volume' (--control volume)",
+                (np.asarray(ps), states, np.asarray(bend), model, params))
     elif control == "volume":
         # Volume steps sized from a first pressure-controlled step (the initial compliance).
         small = shell.solve(model, params, load_factors=[pressures[0] / pmax])
@@ -221,9 +240,9 @@ def read_design_shape(design_dir):
             b.mesh, np.asarray(b.fields["fibre"], float))
 
 
-def _pattern_design(meta):
-    """`read_design_shape` of the design the pattern was made from, or None when it no longer
-    exists or is not a tube design."""
+def pattern_design(meta):
+    """`read_design_shape` of the design a pattern was made from (its metadata `meta`, from
+    `read_pattern`), or None when it no longer exists or is not a tube design."""
     d = ((meta or {}).get("design") or {}).get("directory")
     try:
         return read_design_shape(d) if d else None
@@ -248,6 +267,41 @@ def default_pressure_kpa(mesh, thickness, soft) -> float:
                          "pass pressure_kpa (--pressure)")
     R = 2.0 * V / float(area)
     return float(2.0 * soft.C10) * float(thickness) / R * 1e3
+
+
+def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
+                 soft=materials.SOFT, pressure_kpa=None, steps=8, max_volume_ratio=3.0,
+                 progress=None):
+    """The print's **matched load** alone (the rule of `verify_pattern`'s matched comparison,
+    `jaxmorph.verify._match`): the two-material tube `mesh`, `phase` `(M,)` followed by volume
+    control (through pressure maxima) until it bends as far as the design `target`
+    (`read_design_shape` / `pattern_design`), at most to `pressure_kpa` (default twice
+    `default_pressure_kpa` of the geometry; first step `pressure_kpa / steps`) or
+    `max_volume_ratio · V₀`. **Returns** the `Match` (`load_kPa`, `reached`,
+    `past_pressure_maximum`, the shapes and distances)."""
+    from ._match import match_design
+
+    if pressure_kpa is None:
+        pressure_kpa = 2.0 * default_pressure_kpa(mesh, thickness, soft)
+    if not (np.isfinite(pressure_kpa) and pressure_kpa > 0):
+        raise ValueError(f"pressure_kpa must be > 0, got {pressure_kpa!r}")
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"steps must be an integer ≥ 1, got {steps!r}")
+    pressures = np.arange(1, int(steps) + 1) / steps * pressure_kpa * 1e-3
+    ps, states, bend, _, params = inflate_pattern(
+        mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control="volume",
+        max_volume_ratio=max_volume_ratio, progress=progress, until_bend_deg=target[3])
+    X = np.asarray(params.X)
+    dX, dx, dtri, dbend = target[:4]
+    return match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps,
+                        _volume_ratios(mesh, X, states), dX, dx, dtri, dbend)
+
+
+def _volume_ratios(mesh, X, states):
+    from ._control import cavity_volume
+
+    V0 = float(cavity_volume(mesh.triangles, X))
+    return np.array([float(cavity_volume(mesh.triangles, s.x)) / V0 for s in states])
 
 
 def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thickness=1.0,
@@ -280,6 +334,11 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     check_output_dir(out_dir)  # before any work
     mesh, U, phase, fibre, meta = read_pattern(pattern_dir)
     level = (meta.get("threshold") or {}).get("level")
+    f = 4.0 ** int(refine)  # each subdivision: 4x the triangles, ~4x the nodes
+    est = shell_memory(mesh.n_nodes * f, mesh.n_elements * f)
+    check_memory(est["bytes"], f"refine {refine}: the pattern's {mesh.n_nodes} nodes refined "
+                 f"{refine} times give about {est['nodes']:.3g} nodes ({est['dofs']:.3g} DOFs) "
+                 "for the shell solve", "use a smaller refine")
     for _ in range(int(refine)):
         mesh, U, phase, fibre = refine_pattern(mesh, U, phase, fibre, level)
     stiff, soft = materials.STIFF, materials.SOFT
@@ -290,7 +349,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     out = Path(out_dir)
     target = None
     if match:
-        target = read_design_shape(design_dir) if design_dir is not None else _pattern_design(meta)
+        target = read_design_shape(design_dir) if design_dir is not None else pattern_design(meta)
     if match and target is None and progress is not None:
         progress("no tube design to match (the pattern names none that still exists): pass "
                  "design_dir (--design DIR) for the matched-load comparison")
@@ -302,10 +361,17 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
             progress(f"final pressure {pressure_kpa:.3g} kPa (default: mu_soft t / R of this "
                      "geometry; --pressure to choose)")
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
-    ps, states, bend, model, params = inflate_pattern(
-        mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control=control,
-        max_volume_ratio=max_volume_ratio, progress=progress,
-        until_bend_deg=None if target is None else target[3])
+    stopped = None
+    try:
+        ps, states, bend, model, params = inflate_pattern(
+            mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control=control,
+            max_volume_ratio=max_volume_ratio, progress=progress,
+            until_bend_deg=None if target is None else target[3])
+    except InflationStopped as e:  # keep the converged part: written below, then the error
+        if not e.partial[1]:
+            raise
+        stopped = e
+        ps, states, bend, model, params = e.partial
     X = np.asarray(params.X)
     files = []
     for k, s in enumerate(states):
@@ -315,10 +381,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                    cell_data={"phase": phase}, points=x)
         files.append(f)
     _write_pvd(out / "shapes.pvd", files, 1e3 * ps)
-    from ._control import cavity_volume
-
-    V0 = float(cavity_volume(mesh.triangles, params.X))
-    vol = np.array([float(cavity_volume(mesh.triangles, s.x)) / V0 for s in states])
+    vol = _volume_ratios(mesh, X, states)
     cols = {"pressure_kPa": 1e3 * ps, "bend_angle_deg": bend, "volume_ratio": vol}
     curves = {"two-material (Neo-Hookean)": (ps, bend, "o-")}
     summary = {"pattern": str(pattern_dir), "nodes": mesh.n_nodes, "triangles": mesh.n_elements,
@@ -359,8 +422,14 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         np.savetxt(tmp, np.column_stack(list(cols.values())), delimiter=",",
                    header=header, comments="", fmt="%.8g")
     _plot(out / "bend_angle.png", curves, f"S8 bend angle: {Path(pattern_dir).name}")
+    if stopped is not None:
+        summary["stopped"] = {"message": str(stopped), "last_converged_kPa": float(1e3 * ps[-1]),
+                              "requested_kPa": float(pressure_kpa)}
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     write_text(out / "summary.json", json.dumps(summary, indent=2))
+    if stopped is not None:
+        raise ValueError(f"{stopped}; the converged path up to {1e3 * ps[-1]:.4g} kPa "
+                         f"({len(states)} states) is written in {out}") from None
     return summary
 
 
