@@ -278,3 +278,43 @@ def test_builtin_cases_use_the_curve_score():
         assert ("twist" in b.objective.names) == (case == "twist")
         g = np.asarray(b.objective.terms[0].curve)
         assert np.allclose(g[0], 0.0) and arc_length(g)[-1] == pytest.approx(L, rel=1e-4)
+
+
+def test_bending_start_lays_fibres_along_the_target_bends():
+    """`design.initial = "bending"`: the two-sided layout along the target curve — for the C
+    (bending towards +x) fibres along the axis on the +x generator and around it on −x, for
+    the S the mirrored pair (the layout of benchmarks/reachable_s.py), for a curve given as
+    points in another plane the same layout turned with it; the start point of the evaluator;
+    and a clear error where there is no curve to follow."""
+    from jaxmorph.design import bending_start
+
+    m = mesh.closed_tube(L, R, n_circ=8)
+    X = np.asarray(m.points)
+    phi = np.arctan2(X[:, 1], X[:, 0])
+    c = design.builtin_problem("c-shape", overrides=TINY).objective
+    th = bending_start(c, L, X)
+    np.testing.assert_allclose(th, np.pi / 4 * (1 - np.cos(phi)), atol=1e-12)
+    line0 = np.asarray(m.node_sets["line_0"])
+    line180 = np.asarray(m.node_sets["line_180"])
+    assert np.allclose(th[line0], 0.0) and np.allclose(th[line180], np.pi / 2)
+    s = design.builtin_problem("s-shape", overrides=TINY).objective
+    first = X[:, 2] < L / 2
+    off = np.abs(X[:, 2] - L / 2) > 1e-9  # the inflection's own ring may take either side
+    np.testing.assert_allclose(bending_start(s, L, X)[off],
+                               np.where(first, np.pi / 4 * (1 - np.cos(phi)),
+                                        np.pi / 4 * (1 + np.cos(phi)))[off], atol=1e-12)
+    # the C's curve turned by 90° about the axis (bending towards +y): φ₀ = 90°
+    pts = np.asarray(design.target_curve(c, L)) @ np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1.0]])
+    turned = {**c, "curve": pts.tolist()}
+    np.testing.assert_allclose(bending_start(turned, L, X),
+                               np.pi / 4 * (1 - np.cos(phi - np.pi / 2)), atol=1e-3)
+    p = design.builtin_problem("c-shape", overrides={**TINY, "design": {"initial": "bending"}})
+    ev = design.DesignEvaluator(p)
+    a = np.asarray(ev.tensor(ev.x0))  # fibre on +x along the axis (e1 = z), on −x around it
+    n0, n180 = (np.asarray(ev.built.mesh.node_sets[k])[2] for k in ("line_0", "line_180"))
+    assert a[n0, 2, 2] == pytest.approx(1.0) and a[n180, 2, 2] == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="design.initial: 'bending' .* needs objective.kind"):
+        design.builtin_problem("twist", overrides={"design": {"initial": "bending"}})
+    straight = {**c, "curve": [[0, 0, 0], [0, 0, 10.0], [0, 0, 20.0]]}
+    with pytest.raises(ValueError, match="the target curve is straight"):
+        bending_start(straight, L, X)

@@ -44,8 +44,8 @@ from ._orientation import (
     orientation,
     rank_one_defect,
 )
-from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, builtin_problem,
-                       check_field, check_problem_size, code_allowed, estimate_size, format_gib,
+from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, bending_start,
+                       builtin_problem, check_field, check_problem_size, code_allowed, estimate_size, format_gib,
                        geometry_nodes, load_problem, machine_memory, problem_from_dict,
                        read_toml, resolve_curve_file, section_targets, target_centreline,
                        target_curve)
@@ -53,7 +53,7 @@ from ._run import (DesignEvaluator, check_checkpoint_problem, problem_signature,
                    unrolled_fibres)
 from ..tube import bend_angle, twist_angle  # the one definition (jaxmorph.tube), re-exported
 
-__all__ = ["EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
+__all__ = ["bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",
            "TipTangent", "SectionTangents", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
            "read_curve", "prepare_curve", "target_curve", "section_targets",

@@ -101,6 +101,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "parameterisation": (str, "vector", tuple(PARAMETERISATIONS)),
         "filter_radius": ((int, float), 0.0, "nonnegative"),
         "initial_angle_deg": ((int, float), 0.0, "finite"),
+        "initial": (str, "uniform", ("uniform", "bending")),
     },
     "objective": {
         "kind": (str, _ANY, ("centreline", "twist", "saddle", "displacement", "distance",
@@ -247,6 +248,10 @@ def _cross_checks(p: DesignProblem):
                          f"got {g['kind']!r}")
     if o["kind"] == "saddle" and g["kind"] != "ring":
         raise ValueError("objective.kind: 'saddle' needs geometry.kind = 'ring'")
+    if p.design["initial"] == "bending" and o["kind"] != "centreline":
+        raise ValueError(f"design.initial: 'bending' lays the fibres out along a target curve's "
+                         f"bends and needs objective.kind = 'centreline', got {o['kind']!r}; use "
+                         "'uniform' (design.initial_angle_deg)")
     _check_targets(o)
     if o["kind"] == "centreline":
         c = o["curve"]
@@ -491,6 +496,46 @@ def target_curve(objective: dict, length: float, n: int = CURVE_POINTS) -> np.nd
     else:
         return target_centreline(o["curve"], o["angle_deg"], length, np.linspace(0, length, n))
     return prepare_curve(pts, n, float(length) if o["scale_to_length"] else None)
+
+
+def bending_start(objective: dict, length: float, points) -> np.ndarray:
+    """`(N,)` fibre angles (rad, from the axis e1 towards e2 of the tube's node frames) that
+    bend a tube along its target curve: at each node, at arc length `s = clip(z, 0, L)` and angle
+    `φ` about the axis, `θ = 45° (1 − cos(φ − φ₀(s)))`, with `φ₀(s)` the direction, in the
+    reference cross-section, of the target's curvature at `s` (its curvature vector carried by
+    the rotation that takes the curve's tangent to +z). Fibres run along the axis on the inside
+    of each bend (that side lengthens least) and around it on the outside (which lengthens most):
+    the two-sided layout that bends a C, and the S's mirrored pair (benchmarks/README.md, "The
+    S's arcs are within reach"). Where the curve is straight, the nearest bend's direction is
+    used. `points` `(N, 3)` reference node coordinates (mm)."""
+    X = np.asarray(points, float)
+    L = float(length)
+    c = target_curve(objective, L)
+    t = np.gradient(c, axis=0)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    k = np.gradient(t, axis=0)  # ∝ the curvature vector (equal arc-length spacing)
+    ez = np.array([0.0, 0.0, 1.0])
+    kr = np.empty_like(k)
+    for i in range(len(c)):  # the minimal rotation t -> ez (Rodrigues), applied to k
+        v, cs = np.cross(t[i], ez), float(t[i] @ ez)
+        if np.linalg.norm(v) < 1e-12:
+            kr[i] = k[i]
+            continue
+        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        kr[i] = (np.eye(3) + vx + vx @ vx / (1.0 + cs)) @ k[i]
+    mag = np.hypot(kr[:, 0], kr[:, 1])
+    bent = mag > 1e-6 * max(float(mag.max()), 1e-300)
+    if not np.any(bent):
+        raise ValueError("design.initial = 'bending': the target curve is straight (no bend to "
+                         "lay the fibres out along); use 'uniform'")
+    s_c = np.linspace(0.0, L, len(c))
+    idx = np.flatnonzero(bent)
+    nearest = idx[np.abs(s_c[:, None] - s_c[idx][None]).argmin(axis=1)]  # straight parts
+    phi0_c = np.arctan2(kr[nearest, 1], kr[nearest, 0])
+    s = np.clip(X[:, 2], 0.0, L)
+    j = np.clip(np.rint(s / L * (len(c) - 1)).astype(int), 0, len(c) - 1)
+    phi = np.arctan2(X[:, 1], X[:, 0])
+    return np.pi / 4 * (1.0 - np.cos(phi - phi0_c[j]))
 
 
 def section_targets(objective: dict, length: float, s) -> np.ndarray:

@@ -73,7 +73,13 @@ class DesignEvaluator:
         self.n_nodes, self.n_vars = N, k
         lo, up = self.parameterisation.bounds(N)
         self.lower, self.upper = jnp.ravel(lo), jnp.ravel(up)
-        theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
+        if problem.design["initial"] == "bending":  # the two-sided layout along the target
+            from ._problem import bending_start
+
+            theta = jnp.asarray(bending_start(problem.objective, problem.geometry["length"],
+                                              m.points))
+        else:
+            theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
         self.x0 = jnp.clip(jnp.ravel(self.parameterisation.from_angle(theta, b.frames)),
                            self.lower, self.upper)
         self.constrained = isinstance(self.parameterisation, TensorComponents)
