@@ -84,15 +84,22 @@ def shapes_figure(run_dir) -> Path | None:
         ax.set_ylabel("y (mm)")
         ax.set_zlabel("z (mm)")
         ax.view_init(elev=10, azim=-90)  # looking along +y: the xz bending plane of C/S
-    lo = np.min([a.min(0) for a in allx], 0)
-    hi = np.max([a.max(0) for a in allx], 0)
+    return _save_3d(fig, allx, run_dir / "figures" / "deformed_shapes.png", top=0.88)
+
+
+def _save_3d(fig, points, out, top):
+    """Equal axes over all `points` (a list of `(n, 3)`) on every 3-D axes of `fig`, then save
+    it as `out` (its folder made) and close it."""
+    import matplotlib.pyplot as plt
+
+    lo = np.min([a.min(0) for a in points], 0)
+    hi = np.max([a.max(0) for a in points], 0)
     mid, half = (lo + hi) / 2, (hi - lo).max() / 2
     for ax in fig.axes:
         ax.set_xlim(mid[0] - half, mid[0] + half)
         ax.set_ylim(mid[1] - half, mid[1] + half)
         ax.set_zlim(mid[2] - half, mid[2] + half)
-    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.02, top=0.88, wspace=0.05)
-    out = run_dir / "figures" / "deformed_shapes.png"
+    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.02, top=top, wspace=0.05)
     out.parent.mkdir(exist_ok=True)
     io.save_figure(fig, out, dpi=110)
     plt.close(fig)
@@ -127,8 +134,6 @@ def overlay_figure(run_dir, problem) -> Path | None:
 
         curve = np.asarray(target_curve(o, float(g["length"])))
     pts = [m.points for m, _, _ in surfaces] + ([curve] if curve is not None else [])
-    lo, hi = np.min([p.min(0) for p in pts], 0), np.max([p.max(0) for p in pts], 0)
-    mid, half = (lo + hi) / 2, (hi - lo).max() / 2
     fig = plt.figure(figsize=(11, 5.5))
     for k, (elev, azim, view) in enumerate(((0, -90, "along +y (xz plane)"),
                                             (0, 0, "along +x (yz plane)"))):
@@ -141,9 +146,6 @@ def overlay_figure(run_dir, problem) -> Path | None:
             ax.plot([], [], color=colour[:3], lw=6, alpha=0.6, label=label)
         if curve is not None:
             ax.plot(curve[:, 0], curve[:, 1], curve[:, 2], "k-", lw=2.5, label="target centreline")
-        ax.set_xlim(mid[0] - half, mid[0] + half)
-        ax.set_ylim(mid[1] - half, mid[1] + half)
-        ax.set_zlim(mid[2] - half, mid[2] + half)
         ax.view_init(elev=elev, azim=azim)
         ax.set_zlabel("z (mm)")
         if k == 0:  # the depth axis of each view carries no labels
@@ -155,12 +157,7 @@ def overlay_figure(run_dir, problem) -> Path | None:
         ax.set_title(f"view {view}", fontsize=9)
         if k == 0:
             ax.legend(loc="upper left", fontsize=8)
-    fig.subplots_adjust(left=0.0, right=0.97, bottom=0.02, top=0.92, wspace=0.05)
-    out = run_dir / "figures" / "target_design_print.png"
-    out.parent.mkdir(exist_ok=True)
-    io.save_figure(fig, out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save_3d(fig, pts, run_dir / "figures" / "target_design_print.png", top=0.92)
 
 
 def _fmt(v):
