@@ -381,7 +381,13 @@ def test_a_real_sigint_names_the_checkpoint_and_resume_continues(tmp_path):
     cache = os.environ.get("JAXMORPH_TEST_CACHE")
     argv = [*(["--cache-dir", cache] if cache else ["--no-cache"]), "design", "c-shape", "-c",
             str(cfg), "-o", str(d)]
-    p = subprocess.Popen([sys.executable, "-m", "jaxmorph.cli", *argv], stdout=subprocess.PIPE,
+    # Python's Ctrl-C handler in the child, as in a terminal: pytest-xdist's workers ignore
+    # SIGINT, an ignored signal stays ignored across exec, and Python then installs no handler
+    # (measured: the signal had no effect under `make test`)
+    launch = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler);"
+              " sys.argv = ['jaxmorph', *sys.argv[1:]];"
+              " runpy.run_module('jaxmorph.cli', run_name='__main__')")
+    p = subprocess.Popen([sys.executable, "-c", launch, *argv], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.perf_counter()
