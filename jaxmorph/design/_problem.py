@@ -378,8 +378,13 @@ BUILTIN_CASES: dict[str, dict] = {
                 "optimiser": {"method": "gcmma", "max_iter": 200}},
     # The S and the 3-D C have the C's curvature (0.75°/mm), out of reach of the 80 × 8 mm tube
     # at 40 kPa: they use the C's tube and load case (benchmarks/README.md, "The other cases").
+    # The S starts from the two-sided layout along its arcs (`initial = "bending"`): from the
+    # uniform start GCMMA ends in a shearing local minimum (sections 7.7° / 7.5°, RMS 0.53 mm);
+    # from the bending one it reaches RMS 0.13 mm with the sections at 23.4° / 23.3°
+    # (benchmarks/README.md, "The S's arcs are within reach").
     "s-shape": {"name": "s-shape", "description": "tube bending into an S: two opposite arcs",
                 "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
+                "design": {"initial": "bending"},
                 "load": {"pressure_kpa": 60.0},
                 "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0,
                               "weight_tangent": 10.0},
