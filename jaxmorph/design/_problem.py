@@ -389,9 +389,11 @@ BUILTIN_CASES: dict[str, dict] = {
                 "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0,
                               "weight_tangent": 10.0},
                 "optimiser": {"method": "gcmma", "max_iter": 200}},
+    # bending start too: J 0.512 -> 0.371, RMS 0.77 -> 0.43 mm, halves 16.2°/30.3° -> 29.2°/23.0°
     "c-shape-3d": {"name": "c-shape-3d",
                    "description": "3D C: the bending plane turns from xz to yz at mid-length",
                    "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
+                   "design": {"initial": "bending"},
                    "load": {"pressure_kpa": 60.0},
                    "objective": {"kind": "centreline", "curve": "3d-c", "angle_deg": 60.0,
                                  "weight_tangent": 10.0},
