@@ -521,15 +521,11 @@ def bending_start(objective: dict, length: float, points) -> np.ndarray:
     t = np.gradient(c, axis=0)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     k = np.gradient(t, axis=0)  # ∝ the curvature vector (equal arc-length spacing)
-    ez = np.array([0.0, 0.0, 1.0])
-    kr = np.empty_like(k)
-    for i in range(len(c)):  # the minimal rotation t -> ez (Rodrigues), applied to k
-        v, cs = np.cross(t[i], ez), float(t[i] @ ez)
-        if np.linalg.norm(v) < 1e-12:
-            kr[i] = k[i]
-            continue
-        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        kr[i] = (np.eye(3) + vx + vx @ vx / (1.0 + cs)) @ k[i]
+    # the minimal rotation taking t to +z (Rodrigues: v = t × ez, R k = k + v × k + v × (v × k)
+    # / (1 + t·ez)), applied to k; the identity where t is already +z
+    v = np.cross(t, [0.0, 0.0, 1.0])
+    vk = np.cross(v, k)
+    kr = k + vk + np.cross(v, vk) / np.maximum(1.0 + t[:, 2:3], 1e-12)
     mag = np.hypot(kr[:, 0], kr[:, 1])
     bent = mag > 1e-6 * max(float(mag.max()), 1e-300)
     if not np.any(bent):
