@@ -116,8 +116,8 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
     params = model.init_params(law, thickness=thickness, pressure=pmax)
     X = params.X
     if control == "pressure":
-        # three halvings per step, not eight: past a pressure maximum every halving is a
-        # failed 25-iteration attempt (minutes on a print), and the path there is kept anyway
+        # three halvings per step, not ten: past a pressure maximum every halving is a
+        # failed 30-iteration attempt (minutes on a print), and the path there is kept anyway
         res = shell.solve(model, params, load_factors=pressures / pmax, keep_states=True,
                           progress=progress, throw=False, max_cutbacks=3)
         states, lams = res.states, res.load_factors
