@@ -76,8 +76,17 @@ ev = design.DesignEvaluator(problem)
 rng = np.random.default_rng(0)
 x = ev.x0 + 0.3 * jnp.asarray(rng.uniform(-1.0, 1.0, ev.x0.shape))
 f, g = ev.value_and_grad(x)
-res = check_gradient(lambda y: ev.value_and_grad(y)[0], x, grad=g, steps=(1e-4, 1e-5),
-                     n_directions=1)
+
+
+def cold_objective(y):
+    # A design run warm starts each equilibrium from the previous one (`[newton] warm_start`):
+    # those agree with a cold solve to the Newton tolerance, but a finite difference of step 1e-5
+    # needs solves that agree to ~1e-12, so every evaluation here starts from the load path.
+    ev.reset_warm_start()
+    return ev.value_and_grad(y)[0]
+
+
+res = check_gradient(cold_objective, x, grad=g, steps=(1e-4, 1e-5), n_directions=1)
 print(f"J = {float(f):.6g}, |dJ/dx| = {float(jnp.linalg.norm(g)):.4g}")
 print(f"directional derivative {res.directional[0]:.8g}, finite differences "
       f"{res.finite_difference[0]}, best relative error {res.best_error[0]:.2e}")

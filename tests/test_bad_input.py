@@ -312,7 +312,10 @@ def test_jaxmorph_run_restarts_a_design_stage_of_another_problem(base, tmp_path)
 
 
 def test_failed_equilibrium_saves_the_last_converged_state(base, tmp_path, capsys):
-    cfg, _ = base
+    # 100 MPa with at most 8 Newton iterations per attempt: the load path must fail. (With the
+    # default 25 the capped Newton now reaches it: the SVK wall balloons to 200× its radius.)
+    cfg = tmp_path / "fail.toml"
+    cfg.write_text(base[0].read_text().replace("n_steps = 3", "n_steps = 3\nmax_iter = 8"))
     out = tmp_path / "P"
     rc = cli_main(["--no-cache", "design", "c-shape", "-c", str(cfg), "-o", str(out),
                    "--pressure", "100000", "--quiet"])
@@ -375,7 +378,7 @@ def test_a_real_sigint_names_the_checkpoint_and_resume_continues(tmp_path):
     import subprocess
     import sys
 
-    cfg = _cfg(tmp_path, "", base=TINY.replace("max_iter = 2", "max_iter = 400"))
+    cfg = _cfg(tmp_path, "", base=TINY.replace("max_iter = 2", "max_iter = 8"))
     d = tmp_path / "run"
     # the suite's compilation cache where there is one (the kernels of the in-process tiny runs)
     cache = os.environ.get("JAXMORPH_TEST_CACHE")

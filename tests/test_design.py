@@ -131,6 +131,24 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert design.run_design(short, tmp_path / "short", progress=None, evaluator=ev)["iterations"] == 2
     longer = design.run_design(p, tmp_path / "short", resume=True, progress=None, evaluator=ev)
     assert longer["iterations"] == 3 and longer["objective"] == full["objective"]
+    # (the resumed runs continue the warm-start chain from warm_start.npz: without it the
+    # equilibria after the restart would start cold and differ in the last bits)
+    # A warm start (the default `[newton] warm_start`): the same objective and gradient as a
+    # cold solve of the same design, in fewer Newton iterations.
+    x = jnp.asarray(np.load(tmp_path / "full" / "best_x.npy"))
+    assert float(jnp.abs(x - ev.x0).max()) > 0.1
+    ev.reset_warm_start()
+    ev.value_and_grad(ev.x0)
+    n = ev.newton_iterations
+    fw, gw = ev.value_and_grad(x)
+    warm = ev.newton_iterations - n
+    ev.reset_warm_start()
+    n = ev.newton_iterations
+    fc, gc = ev.value_and_grad(x)
+    cold = ev.newton_iterations - n
+    assert warm < cold, (warm, cold)
+    np.testing.assert_allclose(fw, fc, rtol=1e-7)
+    np.testing.assert_allclose(gw, gc, rtol=1e-5, atol=1e-7 * float(jnp.abs(gc).max()))
 
 
 def test_gradient_check_at_a_design_point():

@@ -281,3 +281,25 @@ def test_kkt_residual_at_published_kkt_point():
     r_off = float(kkt_residual(toy(xp), xp, *args[:2], *args[2:],
                                eqx.tree_at(lambda m: m.s, mult, -toy(xp).g)))
     assert r_off > 1e-3
+
+
+def _v_shaped(x):
+    """`f = Σ sqrt(1e-8 + (x − 0.3)²)`: gradient ±1 except within 1e-4 of the minimum, so MMA
+    steps to its move limits every iteration and straddles the minimum (the 2-cycle of the quick
+    C design)."""
+    r = jnp.sqrt(1e-8 + (x - 0.3) ** 2)
+    return Evaluation(jnp.sum(r), jnp.zeros((0,)), (x - 0.3) / r, jnp.zeros((0, x.shape[0])))
+
+
+@pytest.mark.parametrize("asymin, bound", [(0.01, None), (1e-4, 2e-4)])
+def test_asymptote_clamp_sets_the_size_of_the_final_cycle(asymin, bound):
+    """With Svanberg's clamp (0.01 of the range) the iterates end in a 2-cycle of step
+    (1 − albefa) · 0.01 · range about the minimum; a smaller `asymin` lets it contract."""
+    opt = MMA(asymin=asymin, subproblem="dual")
+    x0 = jnp.full((3,), -0.8)
+    sol = jax.jit(lambda x: solve(opt, _v_shaped, x, -1.0, 1.0, Stopping(max_iter=80)))(x0)
+    err = float(jnp.max(jnp.abs(sol.x - 0.3)))
+    if bound is None:
+        assert err > 2e-3, err  # stuck: |x − 0.3| stays of the order of 0.9 · 0.01 · 2 / 2
+    else:
+        assert err < bound, err

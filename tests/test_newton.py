@@ -258,3 +258,52 @@ def test_predictor_saves_iterations_on_the_bench_tube_and_warm_start():
     warm = shell.solve(model, params, n_steps=10, guess=sec.state, factor_at_solution=False)
     assert len(warm.history) == 1 and warm.iterations[0] <= 2
     np.testing.assert_allclose(warm.state.x, sec.state.x, atol=1e-8)
+    # a cap on an iteration's rotation increment (the design runner's default) leaves the
+    # solution where full Newton steps put it
+    capped = shell.solve(model, params, n_steps=10, max_rotation=0.02, factor_at_solution=False)
+    assert capped.converged and capped.iterations != sec.iterations  # the cap binds
+    np.testing.assert_allclose(capped.state.x, sec.state.x, atol=1e-8)
+
+
+class CappedArctan(Arctan):
+    """`Arctan` with the step limited to length 1 (`Linearisation.step_scale`)."""
+
+    def linearise(self, base, t, u):
+        lin = super().linearise(base, t, u)
+        return eqx.tree_at(lambda q: q.step_scale, lin,
+                           jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.abs(lin.step).max(), 1e-300)))
+
+
+def test_step_scale_limits_the_step_and_keeps_the_tests_on_the_full_step():
+    """Full Newton on atan(x − 4) from 0 overshoots and diverges, so the path is cut back; with
+    the step capped at length 1 the same single increment converges (and quadratically once
+    the cap no longer binds: the accepted residual is far below the tolerance)."""
+    path = newton.PathFollower(newton.Newton(), n_steps=1, max_cutbacks=10)
+    x0 = jnp.zeros(1)
+    plain = _solve_jit(path, Arctan(), x0, 0.0, 1.0, throw=False)
+    capped = _solve_jit(path, CappedArctan(), x0, 0.0, 1.0, throw=False)
+    assert plain.result == RESULTS.successful and int(plain.cutbacks) >= 1
+    assert capped.result == RESULTS.successful and int(capped.cutbacks) == 0
+    np.testing.assert_allclose(capped.state, [4.0], atol=1e-12)
+
+
+def test_use_guess_flag_one_program_for_cold_and_warm_starts():
+    """`use_guess` may be traced: False reproduces the cold path bit for bit (the guess only
+    supplies the structure), True the warm start."""
+    prob = _cubic()
+    path = newton.PathFollower(newton.Newton(), n_steps=5)
+    x0 = jnp.zeros(prob.b.shape)
+    cold = _solve_jit(path, prob, x0, 0.0, 1.0)
+    solve = jax.jit(lambda g, w: newton.solve(path, prob, x0, 0.0, 1.0, g, use_guess=w))
+    off = solve(cold.state + 0.01, jnp.asarray(False))
+    on = solve(cold.state + 0.01, jnp.asarray(True))
+    assert np.array_equal(off.state, cold.state) and int(off.iterations) == int(cold.iterations)
+    assert int(on.steps) == 1 and int(on.iterations) < int(cold.iterations)
+    np.testing.assert_allclose(on.state, cold.state, rtol=1e-9)
+
+
+def test_rotation_cap_of_the_shell_step():
+    step = jnp.zeros((4, 5)).at[2, 3].set(-1.0).at[1, 0].set(7.0)  # translations do not count
+    assert float(shell.rotation_step_scale(step, 0.5)) == 0.5
+    assert float(shell.rotation_step_scale(step, 2.0)) == 1.0
+    assert float(shell.rotation_step_scale(jnp.zeros(10), 0.5)) == 1.0

@@ -131,6 +131,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "method": (str, "mma", ("mma", "gcmma", "adam", "lbfgs", "sgd")),
         "max_iter": (int, 30, "n>=0"),
         "move": ((int, float), 0.2, "fraction"),
+        # MMA / GCMMA asymptote clamp (fraction of the variable range); 0: the method's
+        # default (`design._run.ASYMIN`)
+        "asymin": ((int, float), 0.0, "fraction_or_zero"),
         "ftol": ((int, float), 1e-4, "nonnegative"),
         "learning_rate": ((int, float), 0.05, "positive"),
         "checkpoint_every": (int, 2, "n>=0"),
@@ -139,6 +142,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "n_steps": (int, 4, "n>=1"),
         "rtol": ((int, float), 1e-8, "positive"),
         "max_iter": (int, 25, "n>=1"),
+        "warm_start": (bool, True, None),
+        # cap on one Newton iteration's nodal rotation increment, rad (`shell.ShellProblem`;
+        # inf: full steps). Measured on the quick C's MMA iterates (benchmarks/README.md, "The
+        # design loop"): full steps overshoot by 10-1000x in residual and needed 2 917 Newton
+        # iterations for 39 designs, 0.5 rad 1 661 (0.25: 1 650, 1.0: 3 086); warm started
+        # 1 909 -> 689.
+        "max_rotation": ((int, float), 0.5, "positive_or_inf"),
     },
 }
 _TOP = ("name", "description")
@@ -149,6 +159,8 @@ _RULES = {  # check name -> (predicate, text for the error)
     "nonnegative": (lambda v: np.isfinite(v) and v >= 0, ">= 0"),
     "finite": (lambda v: np.isfinite(v), "finite"),
     "fraction": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "positive_or_inf": (lambda v: v > 0 and not np.isnan(v), "> 0 (inf: no cap)"),
+    "fraction_or_zero": (lambda v: 0 <= v < 1, "in [0, 1) (0: the method's default)"),
     "open_fraction": (lambda v: 0 < v < 1, "in (0, 1)"),
     "poisson": (lambda v: -1 < v < 0.5, "in (-1, 0.5)"),
     "n>=6": (lambda v: v >= 6, ">= 6"),

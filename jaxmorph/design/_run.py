@@ -68,7 +68,14 @@ class DesignEvaluator:
         self.solver = shell.make_default_solver(self.model) if solver is None else solver
         self.device = jax.devices()[0]
         nw = problem.newton
-        self.options = S.NewtonOptions(n_steps=nw["n_steps"], rtol=nw["rtol"], max_iter=nw["max_iter"])
+        self.options = S.NewtonOptions(n_steps=nw["n_steps"], rtol=nw["rtol"], max_iter=nw["max_iter"],
+                                       max_rotation=float(nw["max_rotation"]))
+        # Warm start (`[newton] warm_start`): each equilibrium starts at the full load from the
+        # previous evaluation's state and falls back to the load path if that fails (late MMA
+        # iterates: 6-12 Newton iterations instead of 50-90). The first one is cold; one
+        # compiled forward serves both (the flag is traced).
+        self.warm_start = bool(nw["warm_start"])
+        self.newton_iterations = 0
         N, k = m.n_nodes, self.parameterisation.n_vars
         self.n_nodes, self.n_vars = N, k
         lo, up = self.parameterisation.bounds(N)
@@ -93,6 +100,7 @@ class DesignEvaluator:
         self.last = None
         self.pending_x = None
         self._cache = None
+        self.reset_warm_start()
         self.key = len(_REGISTRY)
         _REGISTRY[self.key] = self
 
@@ -131,7 +139,36 @@ class DesignEvaluator:
             return self._state(self._commit(x))
 
     def _state(self, x):
-        return self._forward(self.tensor(x), self.params, self.model, self.solver, self.options)[0]
+        return self._solve(self.tensor(x))[0]
+
+    def _solve(self, a):
+        """`(state, factorisation)` at the orientation tensors `a`, warm started (see
+        `warm_start`); records the guess for the next call and counts Newton iterations."""
+        guess, warm = self.guess
+        st, fact, its = self._forward(a, self.params, self.model, self.solver, self.options,
+                                      guess, jnp.asarray(warm and self.warm_start))
+        self.newton_iterations += int(its)
+        self.guess = (st, True)
+        return st, fact
+
+    def reset_warm_start(self):
+        """Forget the previous evaluations: the next equilibrium is solved cold (a run's
+        sequence of solves then depends on its own iterates only)."""
+        # committed like the solves' outputs: one compiled forward for the cold and warm calls
+        self.guess = (jax.device_put(self.model.initial_state(self.params), self.device), False)
+        self._cache = None
+
+    def warm_state(self):
+        """`(x (N, 3), triads (N, 3, 3), warm)` of the next warm start, for a checkpoint."""
+        st, warm = self.guess
+        return np.asarray(st.x), np.asarray(st.triads), bool(warm)
+
+    def set_warm_state(self, x, triads, warm):
+        """Restore a `warm_state()` (resuming reproduces the uninterrupted run bit for bit)."""
+        st = self.guess[0]
+        new = (jnp.asarray(x, st.x.dtype), jnp.asarray(triads, st.triads.dtype))
+        self.guess = (jax.device_put(eqx.tree_at(lambda s: (s.x, s.triads), st, new), self.device),
+                      bool(warm))
 
     def value_and_grad(self, x):
         """`(J, dJ/dx (N·k,))` by the nonlinear solve and the hand-written adjoint."""
@@ -146,7 +183,7 @@ class DesignEvaluator:
             return self._cache[1]
         xf = self.filtered(x)
         a = self.parameterisation.tensor(xf, self.built.frames)
-        st, fact = self._forward(a, self.params, self.model, self.solver, self.options)
+        st, fact = self._solve(a)
         f, g = self._gradient(a, xf, st, fact, self.params, self.model, self.solver,
                               self.built.objective, self.parameterisation, self.built.frames)
         if self.filter is not None:
@@ -208,10 +245,11 @@ class _EvaluatorFun(eqx.Module):
         return optim.Evaluation(f, g, df, dg)
 
 
-def _forward(a, params, model, solver, options):
+def _forward(a, params, model, solver, options, guess, use_guess):
     p = eqx.tree_at(lambda q: q.a, params, a)
-    st = S.equilibrium(p, model, solver, options)
-    return st, S.tangent_factorisation(p, model, solver, st)
+    st, info = S.equilibrium_with_info(p, model, solver, options, guess, use_guess)
+    st = S.check_converged(st, info)
+    return st, S.tangent_factorisation(p, model, solver, st), info.iterations
 
 
 def _gradient(a, xf, state, fact, params, model, solver, objective, par, frames):
@@ -244,12 +282,23 @@ _constraints_jit = eqx.filter_jit(_constraints)
 # ---------------------------------------------------------------------------------------------
 
 
+# The asymptote clamp `optim.MMA.asymin` per method when `[optimiser] asymin = 0`. MMA: 1e-3,
+# not Svanberg's 0.01: with 0.01 the quick C design ended in a 2-cycle (J 12.22 / 16.28 from
+# iteration 47 to 60, every variable stepping (1 - albefa) * 0.01 * range back and forth); with
+# 1e-3 the cycle contracts and J keeps falling (3.57 at iteration 60: bend 58.3 deg, RMS
+# 1.01 mm; 1e-4: 4.16), benchmarks/README.md "MMA's 2-cycle". GCMMA (monotone, no such
+# cycle) keeps Svanberg's value, with which its published cases were run.
+ASYMIN = {"mma": 1e-3, "gcmma": 0.01}
+
+
 def make_optimiser(problem: DesignProblem, constrained: bool):
     o = problem.optimiser
+    asymin = float(o["asymin"]) or ASYMIN.get(o["method"], 0.01)
     if o["method"] == "mma":
-        return optim.MMA(move=float(o["move"]), subproblem="interior_point" if constrained else "dual")
+        return optim.MMA(move=float(o["move"]), asymin=asymin,
+                         subproblem="interior_point" if constrained else "dual")
     if o["method"] == "gcmma":
-        return optim.GCMMA(move=float(o["move"]))
+        return optim.GCMMA(move=float(o["move"]), asymin=asymin)
     return optim.make_optimiser(o["method"], {} if o["method"] == "lbfgs" else
                                 {"learning_rate": float(o["learning_rate"])})
 
@@ -387,6 +436,7 @@ def run_design(problem: DesignProblem, out_dir, resume: bool = False, progress=s
     if resume and ckpt.is_file():
         check_checkpoint_problem(ckpt, problem, force=force)
     ev = DesignEvaluator(problem) if evaluator is None else evaluator
+    ev.reset_warm_start()
     opt = make_optimiser(problem, ev.constrained)
     ev.tolerate_failures = isinstance(opt, optim.GCMMA)
     o = problem.optimiser
@@ -402,8 +452,15 @@ def run_design(problem: DesignProblem, out_dir, resume: bool = False, progress=s
     bar.problem_hash = signature["hash"]
     if resume and ckpt.is_file():
         bar.best = _best_from_checkpoint(ev, ckpt, bar)
+    warm = out / "warm_start.npz"
+    if resume and ckpt.is_file():
+        _restore_warm_start(ev, warm, ckpt)
     bar.out = out
-    cb = bar if stop_after is None else (lambda s: bar(s) or int(s.iteration) >= stop_after)
+
+    def cb(s):
+        _save_warm_start(ev, warm, int(s.iteration))
+        return bar(s) or (stop_after is not None and int(s.iteration) >= stop_after)
+
     try:
         sol = optim.run_host(opt, fun, ev.x0, ev.lower, ev.upper, stop, callback=cb,
                              checkpoint=ckpt, checkpoint_every=max(int(o["checkpoint_every"]), 1),
@@ -498,6 +555,30 @@ def _raise_solve_failure(problem, ev, x, out, error):
         f"the last converged state, at load factor {lam:.4g} ({lam * P:.4g} kPa), is saved in "
         f"{out / 'failed_state.vtu'} and failed_state.npz; lower the pressure or raise "
         "newton.n_steps") from None
+
+
+def _save_warm_start(ev, path, iteration):
+    """The equilibrium the next evaluation starts from, beside the checkpoint (atomic write)."""
+    x, triads, warm = ev.warm_state()
+    with io.atomic_path(path) as tmp:
+        np.savez(tmp, x=x, triads=triads, warm=np.asarray(warm), iteration=np.asarray(iteration))
+
+
+def _restore_warm_start(ev, path, ckpt):
+    """Resume the warm-start chain where the checkpoint was written (bit for bit); a missing or
+    mismatched file only costs one cold solve."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            k, x, tr, w = int(z["iteration"]), z["x"], z["triads"], bool(z["warm"])
+        saved = int(optim.load_metadata(ckpt)["iteration"])
+        if k != saved or x.shape != (ev.n_nodes, 3) or tr.shape != (ev.n_nodes, 3, 3):
+            raise ValueError(f"written at iteration {k} for {x.shape[0]} nodes, the checkpoint "
+                             f"at iteration {saved} for {ev.n_nodes}")
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        warnings.warn(f"not resuming the warm start from {path} ({e}): the next equilibrium is "
+                      "solved cold")
+        return
+    ev.set_warm_state(x, tr, w)
 
 
 def _best_from_checkpoint(ev, ckpt, bar):
@@ -620,6 +701,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         "objective_initial": f0, "objective": f, "reduction": f0 / f if f else float("inf"),
         "iterations": int(sol.iterations), "evaluations": ev.n_evals,
         "failed_evaluations": ev.n_failed,
+        "newton_iterations": ev.newton_iterations,  # of this process's solves (warm started)
         "converged": bool(sol.converged),
         "max_violation": float(max(0.0, float(jnp.max(ev.constraints(x)[0], initial=0.0)))),
         "seconds": seconds, "seconds_per_iteration": seconds / max(int(sol.iterations), 1),

@@ -19,6 +19,10 @@ scales `F` and `E` of predicted increments from the unpredicted ones instead.) A
 on real divergence: a non-finite residual or step, a residual above `divergence · F`, or
 `max_iter` iterations without meeting the test.
 
+The update is `u + s δ` with the problem's `Linearisation.step_scale` `s ≤ 1` (a step-length
+limit: `shell.ShellProblem` can cap the rotation increment of an iteration, which keeps a
+large load or design step from overshooting into divergence).
+
 A nearly converged iterate (the last residual within `check_below · F` or a hundred times the
 floor test) is first tested without a new tangent when the problem offers
 `AbstractProblem.check`: the residual at the iterate, and the energy norm of the step solved
@@ -196,7 +200,8 @@ class Newton(eqx.Module):
         done = ok | bad | out_of_iterations
         result = RESULTS.where(bad, RESULTS.diverged, RESULTS.successful)
         result = RESULTS.where(out_of_iterations, RESULTS.max_iterations, result)
-        u = jax.tree.map(lambda a, b: jnp.where(done, a, b), state.u, _add(state.u, lin.step))
+        step = jax.tree.map(lambda d: lin.step_scale * d, lin.step)
+        u = jax.tree.map(lambda a, b: jnp.where(done, a, b), state.u, _add(state.u, step))
         slot = jnp.minimum(k, self.record - 1)
         return NewtonState(
             u=u, iteration=jnp.where(done, k, k + 1), residual=rn, energy=e, floor=floor,

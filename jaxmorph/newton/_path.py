@@ -112,24 +112,31 @@ class PathFollower(eqx.Module):
             raise ValueError(f"PathFollower: need grow ≥ 1, max_increment ≥ 1; got {self.grow}, "
                              f"{self.max_increment}")
 
-    def init(self, problem: AbstractProblem, base, t0, t_end, guess=None, f_scale=0.0) -> PathState:
+    def init(self, problem: AbstractProblem, base, t0, t_end, guess=None, f_scale=0.0,
+             use_guess=True) -> PathState:
         """The path from the converged `base` at `t0` towards `t_end`. With `guess` (a
         converged state of a nearby problem) the first attempt is Newton at `t_end` from
-        `guess`; if it fails the path starts from `base` instead. `f_scale`: a force reference
+        `guess`; if it fails the path starts from `base` instead. `use_guess` (a bool, may be
+        traced): whether to try `guess` at all, so that one compiled program serves a cold and
+        a warm start (`guess` then only needs `base`'s structure). `f_scale`: a force reference
         to start with (e.g. the full load's residual norm for a warm start)."""
         t0 = jnp.asarray(t0, jnp.float64)
         t_end = jnp.asarray(t_end, jnp.float64)
         dt = jnp.abs(t_end - t0) / jnp.asarray(self.n_steps, jnp.float64)
         zero = _scale(problem.initial(base, t0, None), 0.0)
         z = jnp.asarray(0, jnp.int32)
-        warm = guess is not None
+        if guess is None:
+            warm, start = jnp.asarray(False), base
+        else:
+            warm = jnp.asarray(use_guess, bool)
+            start = _select(warm, guess, base)
         return PathState(
-            base=guess if warm else base, t=t0, base0=base, t0=t0, t_end=t_end, dt=dt,
+            base=start, t=t0, base0=base, t0=t0, t_end=t_end, dt=dt,
             dt_nominal=dt, u_last=zero, dt_last=jnp.asarray(1.0), have_last=jnp.asarray(False),
             last_iterations=jnp.asarray(0, jnp.int32),
             cuts=z, steps=z, cutbacks=z, iterations=z, f_scale=jnp.asarray(f_scale, jnp.float64),
             e_scale=jnp.asarray(0.0), f_rate=jnp.asarray(0.0), e_rate=jnp.asarray(0.0),
-            warm=jnp.asarray(warm), result=RESULTS.successful,
+            warm=warm, result=RESULTS.successful,
             last_failure=RESULTS.successful)
 
     def retarget(self, state: PathState, t_end) -> PathState:
@@ -255,18 +262,18 @@ def _newton_loop(newton, problem, base, t, ns):
 
 
 def solve(path: PathFollower, problem: AbstractProblem, base, t0, t_end, guess=None, *,
-          f_scale=0.0, throw=True) -> Solution:
+          f_scale=0.0, throw=True, use_guess=True) -> Solution:
     """Follow the path from the converged `base` at `t0` to `t_end` in `lax.while_loop`s
     (jittable, vmappable).
 
     **Arguments:** `path` (`PathFollower`), `problem` (`AbstractProblem`), `base`, `t0`,
-    `t_end`, `guess` (warm start, see `PathFollower.init`), `f_scale` (initial force
-    reference), `throw` (raise at run time via `equinox.error_if` unless successful).
+    `t_end`, `guess` and `use_guess` (warm start, see `PathFollower.init`), `f_scale` (initial
+    force reference), `throw` (raise at run time via `equinox.error_if` unless successful).
 
     **Returns:** `Solution`.
     """
     newton = path.newton
-    state0 = path.init(problem, base, t0, t_end, guess, f_scale)
+    state0 = path.init(problem, base, t0, t_end, guess, f_scale, use_guess)
 
     def body(carry):
         s, _ = carry

@@ -35,6 +35,9 @@ class Linearisation(eqx.Module):
       volume constraint), `True` if none.
     - `factorisation`: the factorised tangent the step was solved with (any pytree), for
       `AbstractProblem.check` at the next iterate; `None` if the problem offers no check.
+    - `step_scale`: the fraction of `step` to apply, in (0, 1] (a step-length limit, e.g. on
+      the rotation increment of a shell); `1` for a full Newton step. The norms above are those
+      of the full step.
     """
 
     step: object
@@ -44,6 +47,7 @@ class Linearisation(eqx.Module):
     scale: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(0.0))
     satisfied: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(True))
     factorisation: object = None
+    step_scale: jax.Array = eqx.field(default_factory=lambda: jnp.asarray(1.0))
 
 
 class AbstractProblem(eqx.Module):

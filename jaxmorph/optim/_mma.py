@@ -73,6 +73,12 @@ class MMA(AbstractOptimiser):
     - `move = 0.5`: move limit as a fraction of (xmax - xmin).
     - `albefa = 0.1`: the move limits stay this fraction of the way from the asymptotes.
     - `asyinit = 0.5`, `asyincr = 1.2`, `asydecr = 0.7`: asymptote initialisation and adaptation.
+    - `asymin = 0.01`: the asymptotes stay at least this fraction of (xmax - xmin) from x
+      (Svanberg's clamp). MMA steps nearly to the move limits, so a sequence whose minimum lies
+      between two iterates can settle into a 2-cycle of step `(1 - albefa) · asymin` that
+      never shrinks further (measured on the quick C design: 30 iterations alternating between
+      J = 12.22 and 16.28); a smaller `asymin` lets the oscillating variables' asymptotes keep
+      closing in, so the cycle contracts to its minimum.
     - `raa0 = 1e-5`: the regularising term in p, q (keeps the approximation strictly convex).
     - `epsimin = 1e-7`: final relaxation in the subproblem's interior-point solver.
     - `a0 = 1`, `a = 0`, `c = 1000`, `d = 1`: artificial-variable coefficients; `a, c, d`
@@ -86,6 +92,7 @@ class MMA(AbstractOptimiser):
     asyinit: float = 0.5
     asyincr: float = 1.2
     asydecr: float = 0.7
+    asymin: float = 0.01
     raa0: float = 1e-5
     epsimin: float = 1e-7
     a0: float = 1.0
@@ -102,7 +109,7 @@ class MMA(AbstractOptimiser):
             raise ValueError(f"{where}subproblem must be 'interior_point' or 'dual', "
                              f"got {self.subproblem!r}")
         for name, lo, hi in (("move", 0.0, 1.0), ("albefa", 0.0, 1.0), ("asyinit", 0.0, 10.0),
-                             ("asydecr", 0.0, 1.0)):
+                             ("asydecr", 0.0, 1.0), ("asymin", 0.0, 1.0)):
             v = getattr(self, name)
             if not (lo < v <= hi):
                 raise ValueError(f"{where}{name} must lie in ({lo}, {hi}], got {v}")
@@ -135,8 +142,8 @@ class MMA(AbstractOptimiser):
         gamma = jnp.where(zzz > 0, self.asyincr, jnp.where(zzz < 0, self.asydecr, 1.0))
         low = x - gamma * (ms.xold1 - ms.low)
         upp = x + gamma * (ms.upp - ms.xold1)
-        low = jnp.clip(low, x - 10.0 * xrange, x - 0.01 * xrange)
-        upp = jnp.clip(upp, x + 0.01 * xrange, x + 10.0 * xrange)
+        low = jnp.clip(low, x - 10.0 * xrange, x - self.asymin * xrange)
+        upp = jnp.clip(upp, x + self.asymin * xrange, x + 10.0 * xrange)
         # first two iterations: symmetric asymptotes at asyinit * range
         first = state.iteration < 2
         low = jnp.where(first, x - self.asyinit * xrange, low)

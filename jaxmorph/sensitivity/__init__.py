@@ -2,7 +2,9 @@
 
 - `equilibrium(params, model, solver, options)`: the converged state, jittable, vmappable, and
   differentiable w.r.t. `ShellParams` by implicit differentiation (one transposed solve with the
-  kept factorisation; Newton is never unrolled). `equilibrium_with_info` adds statistics;
+  kept factorisation; Newton is never unrolled); `guess` / `use_guess` warm start it from a
+  nearby equilibrium. `equilibrium_with_info` adds statistics (`check_converged` raises on its
+  failure);
   `tangent_factorisation` factorises the tangent at a converged state.
 - The hand-written adjoint for orientation variables (closed-form `∂C/∂a`, no autodiff of the
   residual w.r.t. the design): `orientation_gradient`, built from `adjoint_vector` (Kᵀλ = ∂J/∂Δ)
@@ -13,12 +15,13 @@ from ._adjoint import adjoint_vector, orientation_cotangent, orientation_gradien
 from ._equilibrium import (
     EquilibriumInfo,
     NewtonOptions,
+    check_converged,
     equilibrium,
     equilibrium_with_info,
     increment_cotangent,
     tangent_factorisation,
 )
 
-__all__ = ["EquilibriumInfo", "NewtonOptions", "equilibrium", "equilibrium_with_info",
+__all__ = ["EquilibriumInfo", "NewtonOptions", "check_converged", "equilibrium", "equilibrium_with_info",
            "increment_cotangent", "tangent_factorisation", "adjoint_vector",
            "orientation_cotangent", "orientation_gradient"]

@@ -46,6 +46,8 @@ class NewtonOptions(eqx.Module):
     - `max_halvings = 8`: successive halvings of a failing increment before giving up (an
       `equinox.error_if` error at run time, also under `jit`).
     - `predictor = "secant"` (or `"none"`), `adaptive = False`: see `newton.PathFollower`.
+    - `max_rotation = inf`: cap on an iteration's nodal rotation increment (rad), see
+      `shell.ShellProblem`.
     """
 
     n_steps: int = eqx.field(static=True, default=10)
@@ -57,6 +59,7 @@ class NewtonOptions(eqx.Module):
     floor_factor: float = eqx.field(static=True, default=10.0)
     predictor: str = eqx.field(static=True, default="secant")
     adaptive: bool = eqx.field(static=True, default=False)
+    max_rotation: float = eqx.field(static=True, default=float("inf"))
 
     def __check_init__(self):
         if int(self.n_steps) < 1 or int(self.max_iter) < 1 or int(self.max_halvings) < 0:
@@ -66,6 +69,8 @@ class NewtonOptions(eqx.Module):
             raise ValueError(f"NewtonOptions: need rtol > 0, atol ≥ 0; got {self.rtol}, {self.atol}")
         if self.predictor not in ("secant", "none"):
             raise ValueError(f"NewtonOptions: predictor must be 'secant' or 'none', got {self.predictor!r}")
+        if not self.max_rotation > 0:
+            raise ValueError(f"NewtonOptions: max_rotation must be > 0 (inf: no cap), got {self.max_rotation}")
 
     def path(self) -> newton.PathFollower:
         """The `newton.PathFollower` these options describe (no energy criterion: the residual
@@ -91,8 +96,8 @@ class EquilibriumInfo(eqx.Module):
     result: newton.RESULTS
 
 
-def _forward(params, model, solver, opts, guess=None):
-    problem = ShellProblem.of(model, params, solver)
+def _forward(params, model, solver, opts, guess=None, use_guess=True):
+    problem = ShellProblem.of(model, params, solver, opts.max_rotation)
     s0 = model.initial_state(params)
     one = jnp.asarray(1.0)
     f_scale = 0.0
@@ -100,29 +105,36 @@ def _forward(params, model, solver, opts, guess=None):
         # Warm start: Newton at λ = 1 directly from a nearby equilibrium (e.g. the previous
         # design); if that fails, the load path from the undeformed state. The force scale of
         # the tolerance is the full load's residual at the undeformed state, not the small
-        # residual at the guess.
-        f_scale = jnp.linalg.norm(free_residual(model, s0, params, one,
-                                                prescribed_increment(model, s0, params, one)))
-    sol = newton.solve(opts.path(), problem, s0, 0.0, 1.0, guess, f_scale=f_scale, throw=False)
+        # residual at the guess. `use_guess` False: the cold path, exactly as without a guess.
+        f_full = jnp.linalg.norm(free_residual(model, s0, params, one,
+                                               prescribed_increment(model, s0, params, one)))
+        f_scale = jnp.where(use_guess, f_full, 0.0)
+    sol = newton.solve(opts.path(), problem, s0, 0.0, 1.0, guess, f_scale=f_scale, throw=False,
+                       use_guess=use_guess)
     ok = sol.result == newton.RESULTS.successful
     return sol.state, EquilibriumInfo(sol.steps, sol.cutbacks, sol.iterations, sol.residual, ok,
                                       sol.result)
 
 
 def equilibrium_with_info(params: ShellParams, model: ShellModel, solver=None,
-                          options: NewtonOptions = NewtonOptions(), guess=None):
+                          options: NewtonOptions = NewtonOptions(), guess=None, use_guess=True):
     """As `equilibrium`, also returning `EquilibriumInfo` (not differentiable; no error on
-    failure: check `info.converged`; the state is then the last converged one)."""
-    return _forward(params, model, as_solver(solver, model), options, guess)
+    failure: check `info.converged`; the state is then the last converged one). `use_guess`
+    (a bool, may be traced): whether to warm start from `guess`; with a traced flag one compiled
+    program serves the first (cold, `guess` e.g. `model.initial_state(params)`) and later (warm)
+    calls of a loop."""
+    return _forward(params, model, as_solver(solver, model), options, guess, use_guess)
 
 
 @eqx.filter_custom_vjp
-def _equilibrium(params, model, solver, options, guess):
-    state, info = _forward(params, model, solver, options, guess)
-    return _checked(state, info)
+def _equilibrium(params, model, solver, options, guess, use_guess):
+    state, info = _forward(params, model, solver, options, guess, use_guess)
+    return check_converged(state, info)
 
 
-def _checked(state, info):
+def check_converged(state: ShellState, info: EquilibriumInfo) -> ShellState:
+    """`state`, with a run-time error (also under `jit`) unless `info` says the solve reached
+    load factor 1: the one failure message of `equilibrium`, for `equilibrium_with_info` callers."""
     return newton.raise_if_failed(
         state, info.result,
         "equilibrium: Newton could not reach load factor 1 (reduce the load, raise n_steps, or "
@@ -138,9 +150,9 @@ def tangent_factorisation(params: ShellParams, model: ShellModel, solver, state:
 
 
 @_equilibrium.def_fwd
-def _equilibrium_fwd(perturbed, params, model, solver, options, guess):
-    state, info = _forward(params, model, solver, options, guess)
-    state = _checked(state, info)
+def _equilibrium_fwd(perturbed, params, model, solver, options, guess, use_guess):
+    state, info = _forward(params, model, solver, options, guess, use_guess)
+    state = check_converged(state, info)
     return state, (state, tangent_factorisation(params, model, solver, state))
 
 
@@ -155,7 +167,8 @@ def increment_cotangent(state: ShellState, state_bar: ShellState):
 
 
 @_equilibrium.def_bwd
-def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, guess):
+def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, guess,
+                     use_guess):
     state, fact = res
     g = increment_cotangent(state, state_bar)
     g_free = jnp.where(model.fixed, 0.0, g)
@@ -175,8 +188,8 @@ def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, 
 
 
 def equilibrium(params: ShellParams, model: ShellModel, solver=None,
-                options: NewtonOptions = NewtonOptions(), guess: ShellState | None = None
-                ) -> ShellState:
+                options: NewtonOptions = NewtonOptions(), guess: ShellState | None = None,
+                use_guess=True) -> ShellState:
     """The converged `ShellState` at load factor 1, differentiable w.r.t. `params`.
 
     **Arguments:**
@@ -190,10 +203,12 @@ def equilibrium(params: ShellParams, model: ShellModel, solver=None,
     - `guess`: optional converged `ShellState` of a nearby problem (e.g. the previous design
       iterate): Newton starts there at λ = 1 and falls back to the load path if it fails. The
       result, and its gradient, do not depend on it (no gradient flows into `guess`).
+    - `use_guess`: whether to try `guess` (a bool, may be traced: one compiled program for the
+      cold first call of a loop, `guess = model.initial_state(params)`, and the warm later ones).
 
     Works under `jit` and `vmap`; raises (via `equinox.error_if`) if Newton fails.
     """
-    return _equilibrium_jit(params, model, as_solver(solver, model), options, guess)
+    return _equilibrium_jit(params, model, as_solver(solver, model), options, guess, use_guess)
 
 
 # One compiled program for the forward solve (and one for its VJP), also when the caller does not

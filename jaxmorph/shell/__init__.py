@@ -61,6 +61,7 @@ from ._newton import (
     free_residual,
     linear_solve,
     make_default_solver,
+    rotation_step_scale,
     round_off_floor,
     solve,
 )
@@ -77,4 +78,5 @@ __all__ = [
     "make_default_solver",
     "solve", "director_derivatives", "rotate_director", "rotate_triad", "rotation_matrix",
     "GAUSS_W", "QP_H", "QP_RS", "QP_Z", "free_residual", "round_off_floor",
+    "rotation_step_scale",
 ]

@@ -86,12 +86,24 @@ def round_off_floor(model: ShellModel, K, h):
                                            linalg.matvec(model.pattern, jnp.abs(K), h)))
 
 
+def rotation_step_scale(step, max_rotation):
+    """The fraction `s ∈ (0, 1]` of a Newton step `(5N,)` (or `(N, 5)`) whose largest nodal
+    rotation increment (components 3, 4, rad) is at most `max_rotation`."""
+    r = jnp.max(jnp.abs(jnp.reshape(step, (-1, 5))[:, 3:]))
+    return jnp.minimum(1.0, max_rotation / jnp.maximum(r, 1e-300))
+
+
 class ShellProblem(newton.AbstractProblem):
     """Load control of a shell (`newton.AbstractProblem`): path parameter the load factor λ,
     base a converged `ShellState`, iterate the increment `Δ` `(5N,)`.
 
     **Fields:** `model`, `params`, `solver` (an `AbstractLinearSolver` for `model.pattern`),
-    `h` (`floor_weights`), `prepared` (reference-only element data, once per solve, or None).
+    `h` (`floor_weights`), `prepared` (reference-only element data, once per solve, or None),
+    `max_rotation` (rad, default `inf`: full Newton steps): an iteration's step is shortened so
+    that no nodal rotation increment exceeds it (`rotation_step_scale`). A cap pays off where
+    large load or design steps make full steps overshoot (the design runner's `[newton]
+    max_rotation`, measured there) and costs iterations where large rotations are the
+    solution (the 48 × 1 roll-up strip: 11 → 14 per step at 0.5 rad).
     Build with `ShellProblem.of(model, params, solver)`.
     """
 
@@ -100,11 +112,14 @@ class ShellProblem(newton.AbstractProblem):
     solver: linalg.AbstractLinearSolver
     h: jax.Array
     prepared: object = None
+    max_rotation: jax.Array = eqx.field(converter=lambda v: np.asarray(v, np.float64),
+                                        default=np.inf)
 
     @classmethod
-    def of(cls, model, params, solver):
+    def of(cls, model, params, solver, max_rotation=np.inf):
         """The problem with its per-solve data (floor weights, prepared element data)."""
-        return cls(model, params, solver, floor_weights(model, params), _prepare(model, params))
+        return cls(model, params, solver, floor_weights(model, params), _prepare(model, params),
+                   max_rotation)
 
     def initial(self, base, t, guess):
         d = prescribed_increment(self.model, base, self.params, t)
@@ -124,7 +139,8 @@ class ShellProblem(newton.AbstractProblem):
         return newton.Linearisation(step=step, residual=jnp.linalg.norm(Rf),
                                     energy=jnp.dot(step, Rf),
                                     floor=round_off_floor(self.model, K, self.h),
-                                    factorisation=fact)
+                                    factorisation=fact,
+                                    step_scale=rotation_step_scale(step, self.max_rotation))
 
     def check(self, base, t, u, factorisation):
         """The free residual at `u` (no tangent) and the step with an earlier factorisation."""
@@ -235,8 +251,8 @@ def solve(model: ShellModel, params: ShellParams, state: ShellState | None = Non
           load_factors=None, n_steps=10, solver=None, rtol=1e-8, atol=1e-14, etol=1e-14,
           stall_rtol=1e-6, floor_factor=10.0, max_iter=30, max_cutbacks=10, predictor="secant",
           adaptive=False, guess: ShellState | None = None, throw=True, factor_at_solution=True,
-          keep_states=False, start_load_factor=0.0, progress=None, cheap_check=True
-          ) -> NewtonResult:
+          keep_states=False, start_load_factor=0.0, progress=None, cheap_check=True,
+          max_rotation=np.inf) -> NewtonResult:
     """Follow the equilibrium path from `state` (default: undeformed) to each load factor.
 
     **Arguments:**
@@ -254,6 +270,8 @@ def solve(model: ShellModel, params: ShellParams, state: ShellState | None = Non
       factorisation before linearising it (see `newton.Newton`; `False`: linearise every
       iterate).
     - `max_cutbacks`: successive halvings of one increment before giving up.
+    - `max_rotation`: the largest nodal rotation increment of one iteration (rad; longer steps
+      are shortened, see `ShellProblem`); `inf` (default): full Newton steps.
     - `predictor`: `"secant"` (extrapolate the last converged increment) or `"none"`.
     - `adaptive`: grow increments after easy steps (see `newton.PathFollower`).
     - `guess`: a converged state of a nearby problem (e.g. the previous design): Newton at the
@@ -284,7 +302,7 @@ def solve(model: ShellModel, params: ShellParams, state: ShellState | None = Non
                       floor_factor=floor_factor, max_iter=max_iter, cheap_check=cheap_check),
         n_steps=first_steps,
         max_cutbacks=max_cutbacks, predictor=predictor, adaptive=adaptive)
-    problem = ShellProblem.of(model, params, solver)
+    problem = ShellProblem.of(model, params, solver, max_rotation)
     f_scale = 0.0
     if guess is not None:  # the warm start's force scale: the full load from the start state
         s0 = model.initial_state(params)
@@ -327,4 +345,4 @@ def linear_solve(model: ShellModel, params: ShellParams, state: ShellState | Non
 
 
 __all__ = ["ConvergenceError", "NewtonResult", "ShellProblem", "StepRecord", "assemble",
-           "as_solver", "free_residual", "linear_solve", "make_default_solver", "solve"]
+           "as_solver", "rotation_step_scale", "free_residual", "linear_solve", "make_default_solver", "solve"]
