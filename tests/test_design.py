@@ -303,17 +303,20 @@ def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):
     p = design.builtin_problem("c-shape", overrides=_over("c-shape", optimiser={
         "method": "gcmma", "max_iter": 2}))
     ev = design.DesignEvaluator(p)
-    real, calls = ev.value_and_grad, []
+    real, calls = ev._solve, []
 
-    def flaky(x):
+    def flaky(a):
         calls.append(1)
         if len(calls) == 3:
             raise eqx.EquinoxRuntimeError("equilibrium: Newton could not reach load factor 1")
-        return real(x)
+        return real(a)
 
-    ev.value_and_grad = flaky
+    ev._solve = flaky
     s = design.run_design(p, tmp_path, progress=None, evaluator=ev)
     assert s["iterations"] == 2 and s["failed_evaluations"] == 1
     assert np.isfinite(s["objective"]) and s["objective"] < s["objective_initial"]
+    # GCMMA's trial points are solved without the adjoint: gradients only at the start and the
+    # accepted points (the iterates are unchanged by this: tests/test_mma.py)
+    assert s["gradients"] == s["iterations"] + 1 and len(calls) == 4, (s, len(calls))
     # MMA has no inner loop to recover with: there the failure stays an error
     assert not design.DesignEvaluator(p).tolerate_failures

@@ -303,3 +303,27 @@ def test_asymptote_clamp_sets_the_size_of_the_final_cycle(asymin, bound):
         assert err > 2e-3, err  # stuck: |x − 0.3| stays of the order of 0.9 · 0.01 · 2 / 2
     else:
         assert err < bound, err
+
+
+class _ToyWithValues(eqx.Module):
+    """Svanberg's toy problem as an objective that also offers `values` (no gradients)."""
+
+    def __call__(self, x):
+        return toy(x)
+
+    def values(self, x):
+        ev = toy(x)
+        return ev.f, ev.g
+
+
+def test_gcmma_trial_points_without_gradients():
+    """An objective with `values` gets the same GCMMA iterates: the trial points' gradients
+    never enter the conservativity test, only the accepted point's (evaluated in full)."""
+    from jaxmorph.optim import GCMMA
+
+    x0 = jnp.array([4.0, 3.0, 2.0])
+    stop = Stopping(max_iter=8)
+    plain = jax.jit(lambda x: solve(GCMMA(), toy, x, 0.0, 5.0, stop))(x0)
+    lazy = jax.jit(lambda x: solve(GCMMA(), _ToyWithValues(), x, 0.0, 5.0, stop))(x0)
+    np.testing.assert_allclose(lazy.x, plain.x, rtol=1e-12)
+    np.testing.assert_allclose(lazy.state.history.f, plain.state.history.f, rtol=1e-12)

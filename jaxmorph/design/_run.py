@@ -48,7 +48,10 @@ class DesignEvaluator:
     (`ShellParams` at the design pressure), `parameterisation`, `filter` (or None), `solver`,
     `n_nodes`, `n_vars` (k per node), `lower`, `upper` `(N·k,)` bounds, `x0` the initial design,
     `n_constraints`. Methods: `tensor(x)` `(N, 3, 3)`, `state(x)`, `value_and_grad(x)`,
-    `constraints(x)`, `fun(x)` (an `optim.Evaluation`, jittable through a callback).
+    `value(x)` (the solve alone; a `value_and_grad` at the same `x` reuses it),
+    `constraints(x)`, `fun(x)` (an `optim.Evaluation`, jittable through a callback; its
+    `values` gives GCMMA's trial points without the adjoint), `reset_warm_start()`.
+    Counters: `n_evals` (equilibria solved), `n_gradients`, `n_failed`, `newton_iterations`.
     """
 
     def __init__(self, problem: DesignProblem, solver=None):
@@ -92,7 +95,9 @@ class DesignEvaluator:
         self.constrained = isinstance(self.parameterisation, TensorComponents)
         self.n_constraints = 7 * N if self.constrained else 0
         self._forward, self._gradient, self._cons = _forward_jit, _gradient_jit, _constraints_jit
-        self.n_evals = 0
+        self._objective = _objective_jit
+        self.n_evals = 0  # equilibria solved
+        self.n_gradients = 0  # adjoint gradients
         # GCMMA only (`run_design` sets it): a trial design whose equilibrium fails evaluates to
         # J = +inf, so the inner loop raises its conservatism and retries a shorter step
         self.tolerate_failures = False
@@ -157,6 +162,7 @@ class DesignEvaluator:
         # committed like the solves' outputs: one compiled forward for the cold and warm calls
         self.guess = (jax.device_put(self.model.initial_state(self.params), self.device), False)
         self._cache = None
+        self._solved = None
 
     def warm_state(self):
         """`(x (N, 3), triads (N, 3, 3), warm)` of the next warm start, for a checkpoint."""
@@ -181,17 +187,38 @@ class DesignEvaluator:
         if self._cache is not None and self._cache[0] == key:  # e.g. the optimiser's start point
             self.last = self._cache[2]
             return self._cache[1]
-        xf = self.filtered(x)
-        a = self.parameterisation.tensor(xf, self.built.frames)
-        st, fact = self._solve(a)
+        key, xf, a, st, fact = self._solved_at(x)
         f, g = self._gradient(a, xf, st, fact, self.params, self.model, self.solver,
                               self.built.objective, self.parameterisation, self.built.frames)
         if self.filter is not None:
             g = self.filter.transpose(g)
-        self.n_evals += 1
+        self.n_gradients += 1
         self.last = st
         self._cache = (key, (f, jnp.ravel(g)), st)
         return f, jnp.ravel(g)
+
+    def value(self, x):
+        """`J` alone (the nonlinear solve, no adjoint): for trial points an optimiser may reject
+        (GCMMA's inner iterations); a `value_and_grad` at the same `x` reuses the solve."""
+        with self._on_device():
+            x = self._commit(x)
+            self.pending_x = x
+            _, _, a, st, _ = self._solved_at(x)
+            self.last = st
+            return self._objective(st, self.params, a, self.built.objective)
+
+    def _solved_at(self, x):
+        """`(key, filtered x, a, state, factorisation)` at the committed `x`: the last solve
+        if it was at the same `x`, else a new (warm-started) one."""
+        key = np.asarray(x).tobytes()
+        if self._solved is not None and self._solved[0] == key:
+            return self._solved
+        xf = self.filtered(x)
+        a = self.parameterisation.tensor(xf, self.built.frames)
+        st, fact = self._solve(a)
+        self.n_evals += 1
+        self._solved = (key, xf, a, st, fact)
+        return self._solved
 
     def constraints(self, x):
         """`(g (m,), dg (m, N·k))`: for the tensor variables g1 = tr a − 1 ≤ 0 and the equality
@@ -204,14 +231,27 @@ class DesignEvaluator:
             return self._cons(self.parameterisation, self.filtered(self._commit(x)),
                               self.built.frames, self.filter)
 
+    def _host_values(self, x):
+        try:
+            f = self.value(jnp.asarray(x))
+        except Exception as e:  # noqa: BLE001 - only failed equilibria are tolerated
+            self._tolerate(e)
+            f = np.inf
+        g, _ = self.constraints(jnp.asarray(x))
+        return np.asarray(f, np.float64), np.asarray(g, np.float64)
+
+    def _tolerate(self, e):
+        """Re-raise `e` unless it is a failed equilibrium that this run tolerates (GCMMA)."""
+        if not (self.tolerate_failures and type(e).__name__ in _SOLVE_ERRORS
+                and "KeyboardInterrupt" not in str(e)):
+            raise e
+        self.n_failed += 1
+
     def _host(self, x):
         try:
             f, df = self.value_and_grad(jnp.asarray(x))
         except Exception as e:  # noqa: BLE001 - only failed equilibria are tolerated
-            if not (self.tolerate_failures and type(e).__name__ in _SOLVE_ERRORS
-                    and "KeyboardInterrupt" not in str(e)):
-                raise
-            self.n_failed += 1
+            self._tolerate(e)
             f, df = np.inf, np.zeros(self.n_nodes * self.n_vars)
         g, dg = self.constraints(jnp.asarray(x))
         return (np.asarray(f, np.float64), np.asarray(g, np.float64),
@@ -232,6 +272,10 @@ def _dispatch(key, x):
     return _REGISTRY[int(key)]._host(x)
 
 
+def _dispatch_values(key, x):
+    return _REGISTRY[int(key)]._host_values(x)
+
+
 class _EvaluatorFun(eqx.Module):
     key: jax.Array
     n: int = eqx.field(static=True)
@@ -243,6 +287,11 @@ class _EvaluatorFun(eqx.Module):
                   jax.ShapeDtypeStruct((n,), jnp.float64), jax.ShapeDtypeStruct((m, n), jnp.float64))
         f, g, df, dg = jax.pure_callback(_dispatch, shapes, self.key, x)
         return optim.Evaluation(f, g, df, dg)
+
+    def values(self, x):
+        """`(f, g)` without gradients (`optim.evaluate_values`: GCMMA's trial points)."""
+        shapes = (jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((self.m,), jnp.float64))
+        return jax.pure_callback(_dispatch_values, shapes, self.key, x)
 
 
 def _forward(a, params, model, solver, options, guess, use_guess):
@@ -274,7 +323,12 @@ def _constraints(par, xf, frames, filt):
     return g, dg
 
 
+def _objective(state, params, a, objective):
+    return objective(state, eqx.tree_at(lambda q: q.a, params, a))
+
+
 _forward_jit = eqx.filter_jit(_forward)
+_objective_jit = eqx.filter_jit(_objective)
 _gradient_jit = eqx.filter_jit(_gradient)
 _constraints_jit = eqx.filter_jit(_constraints)
 
@@ -700,6 +754,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         "case": problem.name, "description": problem.description,
         "objective_initial": f0, "objective": f, "reduction": f0 / f if f else float("inf"),
         "iterations": int(sol.iterations), "evaluations": ev.n_evals,
+        "gradients": ev.n_gradients,
         "failed_evaluations": ev.n_failed,
         "newton_iterations": ev.newton_iterations,  # of this process's solves (warm started)
         "converged": bool(sol.converged),

@@ -83,6 +83,18 @@ def evaluate(fun: Callable, x) -> Evaluation:
     return as_float64(out, "fun(x)")
 
 
+def evaluate_values(fun: Callable, x):
+    """`(f, g)` at a trial point `x` that the optimiser may reject, from `fun.values(x)`. An
+    objective may offer `values(x) -> (f, g)` beside `__call__` when its gradient is costly (an
+    adjoint solve): GCMMA then evaluates its inner iterations' trial points with `values` and
+    calls `fun` once, at the accepted point. Only for objects that have `values`."""
+    f, g = fun.values(x)
+    f, g = jnp.asarray(f), jnp.asarray(g)
+    if f.shape != () or g.ndim != 1:
+        raise ValueError(f"fun.values(x) must return f () and g (m,); got {f.shape}, {g.shape}")
+    return as_float64((f, g), "fun.values(x)")
+
+
 class History(eqx.Module):
     """Fixed-size per-iteration records; entry k is the state after k iterations (0 = start).
     Unused entries are NaN. Each field `Float[Array, "H"]`."""

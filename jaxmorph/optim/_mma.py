@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .._checks import concrete
-from ._base import AbstractOptimiser, Evaluation, OptState, evaluate
+from ._base import AbstractOptimiser, Evaluation, OptState, evaluate, evaluate_values
 from ._subproblem import Subproblem, SubproblemSolution, solve_dual, solve_interior_point
 
 
@@ -233,6 +233,10 @@ class GCMMA(MMA):
     0.5 * epsimin, as in Svanberg's examples). The slack is absolute: near an interior optimum,
     where f changes by ~|dx|^2, it limits the attainable accuracy to |dx| ~ sqrt(slack); pass
     `conservative_tol=0.0` for tight KKT tolerances.
+
+    An objective with a `values(x) -> (f, g)` method (`optim.evaluate_values`) is evaluated
+    without gradients at the trial points, and in full once, at the accepted one (the design
+    runner: about six trials per accepted step, each gradient an adjoint solve).
     """
 
     max_inner: int = eqx.field(static=True, default=15)
@@ -249,10 +253,13 @@ class GCMMA(MMA):
         rho0 = jnp.maximum(0.1 / n * jnp.sum(jnp.abs(ev0.df) * xrange), self.rho_min)
         rho = jnp.maximum(0.1 / n * (jnp.abs(ev0.dg) @ xrange), self.rho_min)
 
+        lazy = hasattr(fun, "values")
+        zeros = (jnp.zeros_like(ev0.df), jnp.zeros_like(ev0.dg))
+
         def attempt(rho0, rho):
             sp = self._subproblem(state, low, upp, alpha, beta, rho0, rho)
             sol = self._solve(sp)
-            ev = evaluate(fun, sol.x)
+            ev = Evaluation(*evaluate_values(fun, sol.x), *zeros) if lazy else evaluate(fun, sol.x)
             f0a, ga = sp.approximations(sol.x)
             conservative = (f0a + tol >= ev.f) & jnp.all(ga + tol >= ev.g)
             return sol, ev, f0a, ga, conservative
@@ -284,6 +291,9 @@ class GCMMA(MMA):
         bad = ~(jnp.isfinite(ev.f) & jnp.all(jnp.isfinite(ev.g)))
         sol = jax.tree.map(lambda a, b: jnp.where(bad, a, b),
                            eqx.tree_at(lambda s: s.x, sol, x), sol)
-        ev = jax.tree.map(lambda a, b: jnp.where(bad, a, b), ev0, ev)
+        if lazy:  # the gradients of the accepted point only
+            ev = jax.lax.cond(bad, lambda _: ev0, lambda _: evaluate(fun, sol.x), None)
+        else:
+            ev = jax.tree.map(lambda a, b: jnp.where(bad, a, b), ev0, ev)
         ms = self._method_state(state, sol, low, upp, nu)
         return sol.x, ev, ms, self._kkt(ev, sol.x, state.lower, state.upper, ms), nu + 1
