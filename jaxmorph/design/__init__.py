@@ -45,13 +45,14 @@ from ._orientation import (
     rank_one_defect,
 )
 from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, bending_start,
-                       builtin_problem, check_field, check_problem_size, code_allowed, estimate_size, format_gib,
-                       geometry_nodes, load_problem, machine_memory, problem_from_dict,
+                       builtin_problem, check_field, check_problem_size, code_allowed, estimate_size,
+                       geometry_nodes, load_problem, problem_from_dict,
                        read_toml, resolve_curve_file, section_targets, target_centreline,
                        target_curve)
 from ._run import (DesignEvaluator, check_checkpoint_problem, problem_signature, run_design,
                    unrolled_fibres)
 from ..tube import bend_angle, twist_angle  # the one definition (jaxmorph.tube), re-exported
+from ..linalg import format_gib, machine_memory  # re-exported (the memory guards live in linalg)
 
 __all__ = ["bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",

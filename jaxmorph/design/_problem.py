@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import mesh as _mesh, tube as _tube
-from ..linalg import format_gib, machine_memory, shell_memory
+from ..linalg import check_memory, shell_memory
 from ._curves import CURVE_POINTS, UNITS, check_points, finite_points, prepare_curve, read_curve
 from ._objectives import (CentrelineTarget, NodeDisplacement, NodeDistance, Scaled,
                           TargetDisplacements, TargetPositions, tube_shape_objective)
@@ -636,17 +636,15 @@ def check_problem_size(p: DesignProblem, memory: int | None = None) -> dict:
     memory), before anything is allocated; the `ValueError` states the estimate (nodes, DOFs,
     non-zeros, bytes) and the geometry fields that set it. Returns the estimate."""
     est = estimate_size(p)
-    mem = machine_memory() if memory is None else memory
-    if mem is not None and est["bytes"] > mem:
-        g = p.geometry
-        keys = (("length", "radius", "n_circ", "n_axial") if g["kind"] == "tube"
-                else ("major_radius", "minor_radius", "n_major", "n_minor"))
-        geo = ", ".join(f"geometry.{k} = {g[k]}" for k in keys)
-        raise ValueError(
-            f"problem too large: {geo} gives about {est['nodes']:.3g} nodes, "
-            f"{est['dofs']:.3g} DOFs and {est['nnz']:.3g} tangent non-zeros, an estimated "
-            f"{format_gib(est['bytes'])} (at least), but this machine has {format_gib(mem)}; use fewer "
-            "nodes (n_circ / n_axial / n_major / n_minor) or a smaller length-to-radius ratio")
+    g = p.geometry
+    keys = (("length", "radius", "n_circ", "n_axial") if g["kind"] == "tube"
+            else ("major_radius", "minor_radius", "n_major", "n_minor"))
+    geo = ", ".join(f"geometry.{k} = {g[k]}" for k in keys)
+    check_memory(est["bytes"],
+                 f"problem too large: {geo} gives about {est['nodes']:.3g} nodes, "
+                 f"{est['dofs']:.3g} DOFs and {est['nnz']:.3g} tangent non-zeros",
+                 "use fewer nodes (n_circ / n_axial / n_major / n_minor) or a smaller "
+                 "length-to-radius ratio", memory)
     return est
 
 
