@@ -423,9 +423,10 @@ BUILTIN_CASES: dict[str, dict] = {
 QUICK = {"geometry": {"length": 40.0, "radius": 5.0, "n_circ": 8, "n_major": 16, "n_minor": 6,
                       "minor_radius": 5.0, "major_radius": 25.0},
          "optimiser": {"max_iter": 6}, "newton": {"n_steps": 3}}
-# the demo's case: 60 MMA iterations (≈ 0.8 s each on 170 nodes). MMA, not the case's GCMMA:
-# within 60 iterations MMA gets further (55.5° against GCMMA's 43.2°, measured), GCMMA's
-# monotone descent pays off only over the full case's 200.
+# the demo's case: 60 MMA iterations (≈ 0.5 s each on 170 nodes). MMA, not the case's GCMMA:
+# within 60 iterations MMA gets further (55.5° against GCMMA's 43.2°, measured in session 6;
+# 58.3° since MMA's asymptote clamp, `design._run.ASYMIN`), GCMMA's monotone descent pays off
+# only over the full case's 200.
 QUICK_CASE = {"c-shape": {"optimiser": {"method": "mma", "max_iter": 60},
                           "newton": {"n_steps": 4}}}
 

@@ -104,7 +104,6 @@ class DesignEvaluator:
         self.n_failed = 0
         self.last = None
         self.pending_x = None
-        self._cache = None
         self.reset_warm_start()
         self.key = len(_REGISTRY)
         _REGISTRY[self.key] = self
@@ -161,8 +160,7 @@ class DesignEvaluator:
         sequence of solves then depends on its own iterates only)."""
         # committed like the solves' outputs: one compiled forward for the cold and warm calls
         self.guess = (jax.device_put(self.model.initial_state(self.params), self.device), False)
-        self._cache = None
-        self._solved = None
+        self._solved = None  # the last solve: {key, xf, a, state, fact, result (J, dJ/dx) or None}
 
     def warm_state(self):
         """`(x (N, 3), triads (N, 3, 3), warm)` of the next warm start, for a checkpoint."""
@@ -183,19 +181,17 @@ class DesignEvaluator:
 
     def _value_and_grad(self, x):
         self.pending_x = x  # the design being evaluated (for the diagnosis of a failed solve)
-        key = np.asarray(x).tobytes()
-        if self._cache is not None and self._cache[0] == key:  # e.g. the optimiser's start point
-            self.last = self._cache[2]
-            return self._cache[1]
-        key, xf, a, st, fact = self._solved_at(x)
-        f, g = self._gradient(a, xf, st, fact, self.params, self.model, self.solver,
-                              self.built.objective, self.parameterisation, self.built.frames)
-        if self.filter is not None:
-            g = self.filter.transpose(g)
-        self.n_gradients += 1
-        self.last = st
-        self._cache = (key, (f, jnp.ravel(g)), st)
-        return f, jnp.ravel(g)
+        sv = self._solved_at(x)
+        self.last = sv["state"]
+        if sv["result"] is None:  # else: e.g. the optimiser's start point, evaluated again
+            f, g = self._gradient(sv["a"], sv["xf"], sv["state"], sv["fact"], self.params,
+                                  self.model, self.solver, self.built.objective,
+                                  self.parameterisation, self.built.frames)
+            if self.filter is not None:
+                g = self.filter.transpose(g)
+            self.n_gradients += 1
+            sv["result"] = (f, jnp.ravel(g))
+        return sv["result"]
 
     def value(self, x):
         """`J` alone (the nonlinear solve, no adjoint): for trial points an optimiser may reject
@@ -203,21 +199,22 @@ class DesignEvaluator:
         with self._on_device():
             x = self._commit(x)
             self.pending_x = x
-            _, _, a, st, _ = self._solved_at(x)
-            self.last = st
-            return self._objective(st, self.params, a, self.built.objective)
+            sv = self._solved_at(x)
+            self.last = sv["state"]
+            return self._objective(sv["state"], self.params, sv["a"], self.built.objective)
 
     def _solved_at(self, x):
-        """`(key, filtered x, a, state, factorisation)` at the committed `x`: the last solve
-        if it was at the same `x`, else a new (warm-started) one."""
+        """The solve at the committed `x` (a dict: `key`, `xf` filtered variables, `a`, `state`,
+        `fact`, `result`): the last one if it was at the same `x`, else a new, warm-started one
+        (`result`, the objective and gradient, is filled in by `value_and_grad`)."""
         key = np.asarray(x).tobytes()
-        if self._solved is not None and self._solved[0] == key:
+        if self._solved is not None and self._solved["key"] == key:
             return self._solved
         xf = self.filtered(x)
         a = self.parameterisation.tensor(xf, self.built.frames)
         st, fact = self._solve(a)
         self.n_evals += 1
-        self._solved = (key, xf, a, st, fact)
+        self._solved = {"key": key, "xf": xf, "a": a, "state": st, "fact": fact, "result": None}
         return self._solved
 
     def constraints(self, x):
