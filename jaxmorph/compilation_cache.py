@@ -34,7 +34,7 @@ def default_directory() -> Path | None:
     return Path(base) / "jaxmorph" / "xla"
 
 
-def enable(directory=None, min_compile_seconds: float = 0.2) -> Path | None:
+def enable(directory=None, min_compile_seconds: float = 0.0) -> Path | None:
     """Turn on JAX's persistent compilation cache.
 
     **Arguments:**

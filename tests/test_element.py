@@ -62,8 +62,8 @@ def test_prepared_given_or_not_is_identical(problem):
     lam = jnp.asarray(0.8)
     pe = jax.jit(shell.prepare)(model, params)
     assert isinstance(pe, shell.PreparedElements)
-    M = model.mesh.n_elements
-    assert pe.strain_map.shape == (M, 6, 5, 6, 6) and pe.weights.shape == (M, 6)
+    Mp = len(shell.padded_rows(model.mesh.n_elements))
+    assert pe.strain_map.shape == (Mp, 6, 5, 6, 6) and pe.weights.shape == (Mp, 6)
     R0 = jax.jit(shell.residual)(model, state, params, lam, delta)
     R1 = jax.jit(shell.residual)(model, state, params, lam, delta, prepared=pe)
     (R2, K2) = jax.jit(shell.residual_and_tangent)(model, state, params, lam, delta)
@@ -81,6 +81,32 @@ def test_prepared_given_or_not_is_identical(problem):
     Rca, Kca = jax.jit(shell.residual_and_tangent_ad)(closed, state, params, lam, delta)
     np.testing.assert_allclose(Rc, Rca, rtol=0, atol=1e-12 * np.abs(Rca).max())
     np.testing.assert_allclose(Kc, Kca, rtol=0, atol=1e-11 * np.abs(Kca).max())
+
+
+def test_chunked_elements_with_a_remainder(problem, monkeypatch):
+    """Elements mapped in chunks with the count padded to whole chunks (`shell.padded_rows`):
+    with chunks of 5 for the panel's 24 triangles, residual and tangent equal the plain-AD
+    reference, and the residual's gradient w.r.t. the orientation (through `prepare`) equals
+    the one-chunk (unpadded) one."""
+    from jaxmorph.shell import _model
+
+    law, model, params, state, delta = problem
+    lam = jnp.asarray(0.8)
+    M = model.mesh.n_elements
+    w = jnp.asarray(np.random.default_rng(3).normal(size=model.n_dofs))
+    J = lambda a: w @ shell.residual(model, state, eqx.tree_at(lambda p: p.a, params, a), lam, delta)
+    g_one = jax.jit(jax.grad(J))(params.a)  # M <= _CHUNK: one vmap, no padding
+    monkeypatch.setattr(_model, "_CHUNK", 5)
+    rows = shell.padded_rows(M)
+    assert M % 5 and len(rows) == 5 * (-(-M // 5)) and rows[-1] == M - 1
+    pe = jax.jit(lambda p: shell.prepare(model, p))(params)  # fresh functions: traced anew
+    assert pe.strain_map.shape[0] == len(rows)
+    R, K = jax.jit(lambda p, e: shell.residual_and_tangent(model, state, p, lam, delta, e))(params, pe)
+    Ra, Ka = jax.jit(shell.residual_and_tangent_ad)(model, state, params, lam, delta)
+    np.testing.assert_allclose(R, Ra, rtol=0, atol=1e-12 * np.abs(Ra).max())
+    np.testing.assert_allclose(K, Ka, rtol=0, atol=1e-11 * np.abs(Ka).max())
+    g = jax.jit(jax.grad(lambda a: J(a)))(params.a)
+    np.testing.assert_allclose(g, g_one, rtol=0, atol=1e-13 * max(np.abs(g_one).max(), 1e-300))
 
 
 @pytest.mark.parametrize("field", ["a", "X"])

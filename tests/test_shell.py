@@ -254,3 +254,17 @@ def test_svk_plane_stress_matrix_matches_materials():
     s_ad, D_ad = shell.AbstractShellMaterial.stress_and_tangent(mat, eps, F, a)
     np.testing.assert_allclose(s, s_ad, rtol=1e-12)
     np.testing.assert_allclose(D, D_ad, rtol=1e-12, atol=1e-12)
+
+
+def test_init_params_inside_jit():
+    # A user's objective that builds its parameters (the README example under `jax.jit`): the
+    # directors came from NumPy and failed on a tracer; now the same values as eagerly.
+    m = mesh.closed_tube(12.0, 3.0, 6, n_axial=3)
+    model = shell.ShellModel.build(m, [shell.clamped("clamped")])
+    law = shell.StVenantKirchhoff(materials.rule_of_mixtures())
+    a = jnp.broadcast_to(jnp.diag(jnp.array([0.6, 0.3, 0.1])), (m.n_nodes, 3, 3))
+    make = lambda a: model.init_params(law, thickness=0.4, a=a, pressure=0.01)
+    eager, jitted = make(a), jax.jit(make)(a)
+    for x, y in zip(jax.tree.leaves(eager), jax.tree.leaves(jitted)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-15)
+

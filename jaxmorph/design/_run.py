@@ -210,8 +210,8 @@ class DesignEvaluator:
         key = np.asarray(x).tobytes()
         if self._solved is not None and self._solved["key"] == key:
             return self._solved
-        xf = self.filtered(x)
-        a = self.parameterisation.tensor(xf, self.built.frames)
+        xf, a = _design_tensor_jit(x, self.n_nodes, self.n_vars, self.filter,
+                                   self.parameterisation, self.built.frames)
         st, fact = self._solve(a)
         self.n_evals += 1
         self._solved = {"key": key, "xf": xf, "a": a, "state": st, "fact": fact, "result": None}
@@ -324,10 +324,18 @@ def _objective(state, params, a, objective):
     return objective(state, eqx.tree_at(lambda q: q.a, params, a))
 
 
+def _design_tensor(x, n, k, filt, par, frames):
+    """`(filtered nodal variables (N, k), orientation tensors (N, 3, 3))` of the flat design."""
+    xn = jnp.reshape(x, (n, k))
+    xf = xn if filt is None else filt(xn)
+    return xf, par.tensor(xf, frames)
+
+
 _forward_jit = eqx.filter_jit(_forward)
 _objective_jit = eqx.filter_jit(_objective)
 _gradient_jit = eqx.filter_jit(_gradient)
 _constraints_jit = eqx.filter_jit(_constraints)
+_design_tensor_jit = eqx.filter_jit(_design_tensor)  # one program, not ~20 eager operations
 
 
 # ---------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ jitted Newton loop); its solves return NaN, as LAPACK's dense LU does, so a call
 """
 
 import collections
+import functools
 import itertools
 import threading
 
@@ -238,8 +239,9 @@ class SuperLU(_HostSolver):
 
 # PARDISO ---------------------------------------------------------------------------------
 
+@functools.cache
 def pardiso_available() -> bool:
-    """Whether MKL PARDISO can be loaded (through the `pypardiso` package)."""
+    """Whether MKL PARDISO can be loaded (through the `pypardiso` package; probed once)."""
     try:
         import pypardiso  # noqa: F401
 

@@ -6,6 +6,7 @@ tangent plane, `e2 = e3 × e1`. Where the reference direction is (nearly) normal
 a fallback direction is used, so the frame is always defined.
 """
 
+import jax
 import jax.numpy as jnp
 
 from ._trimesh import TriMesh, triangle_normals
@@ -15,6 +16,9 @@ def _unit(v, eps=1e-300):
     return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), eps)
 
 
+# Jitted (here and in `triangle_normals`): run eagerly at set-up, each jnp operation would be
+# compiled on its own (about 1 s of a model's build on a small tube); under a trace it inlines.
+@jax.jit
 def frames_from_normals(normals, reference):
     """Frames `(..., 3, 3)` from unit normals `(..., 3)` and reference directions `(..., 3)` or
     `(3,)`: `e1` = reference projected on the tangent plane (fallback: the global axis least
@@ -39,9 +43,13 @@ def element_normals(mesh: TriMesh, points=None):
 
 def node_normals(mesh: TriMesh, points=None):
     """`(N, 3)` unit node normals: the area-weighted mean of the adjacent triangle normals."""
-    x = mesh.points if points is None else points
-    a = triangle_normals(x, mesh.triangles)  # area-weighted already
-    acc = jnp.zeros_like(x).at[mesh.triangles.reshape(-1)].add(jnp.repeat(a, 3, axis=0))
+    return _node_normals(mesh.points if points is None else points, mesh.triangles)
+
+
+@jax.jit
+def _node_normals(x, triangles):
+    a = triangle_normals(x, triangles)  # area-weighted already
+    acc = jnp.zeros_like(x).at[triangles.reshape(-1)].add(jnp.repeat(a, 3, axis=0))
     return _unit(acc)
 
 

@@ -48,12 +48,14 @@ class TriMesh(eqx.Module):
         from ._topology import boundary_edges
 
         closed = len(boundary_edges(triangles)) == 0
-        ns = {k: jnp.asarray(np.asarray(v, dtype=np.int32)) for k, v in (node_sets or {}).items()}
-        es = {k: jnp.asarray(np.asarray(v, dtype=np.int32)) for k, v in (element_sets or {}).items()}
+        ns = {k: np.asarray(v, dtype=np.int32) for k, v in (node_sets or {}).items()}
+        es = {k: np.asarray(v, dtype=np.int32) for k, v in (element_sets or {}).items()}
         for kind, sets, n in (("node", ns, len(points)), ("element", es, len(triangles))):
-            for k, v in sets.items():
+            for k, v in sets.items():  # checked in NumPy: eager jnp reductions compile one by one
                 if v.size and (int(v.min()) < 0 or int(v.max()) >= n):
                     raise MeshError(f"{kind} set {k!r} has indices outside [0, {n})")
+        ns = {k: jnp.asarray(v) for k, v in ns.items()}
+        es = {k: jnp.asarray(v) for k, v in es.items()}
         return cls(
             points=jnp.asarray(points),
             triangles=jnp.asarray(triangles.astype(np.int32)),
@@ -81,6 +83,7 @@ class TriMesh(eqx.Module):
         return eqx.tree_at(lambda m: m.points, self, jnp.asarray(points))
 
 
+@jax.jit
 def triangle_normals(points, triangles) -> jax.Array:
     """`(M, 3)` area vectors `(x1 − x0) × (x2 − x0) / 2` (outward for an outward-oriented mesh)."""
     x = points[triangles]

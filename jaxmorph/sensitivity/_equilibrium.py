@@ -174,16 +174,30 @@ def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, 
     g_free = jnp.where(model.fixed, 0.0, g)
     lam = solver.solve_transpose(fact, g_free)
     lam = jnp.where(model.fixed, 0.0, lam)
+    # Only the perturbed parameters are differentiated (e.g. the orientation alone in a design
+    # objective): the residual's VJP through the strain maps w.r.t. coordinates and thickness
+    # is most of the backward pass's trace and compile time and is not built unless needed.
+    p_diff, p_rest = eqx.partition(params, perturbed, is_leaf=lambda x: x is None)
+    one = jnp.asarray(1.0)
     zero = jnp.zeros_like(g)
-    _, vjp = jax.vjp(lambda d, p: free_residual(model, state, p, jnp.asarray(1.0), d), zero,
-                     params)
-    kt_lam, p_bar = vjp(lam)
+    x_perturbed = bool(perturbed.X)
+    if x_perturbed:  # K^T λ for the reaction term of the fixed translations
+        _, vjp = jax.vjp(lambda d, p: free_residual(model, state, eqx.combine(p, p_rest), one, d),
+                         zero, p_diff)
+        kt_lam, p_bar = vjp(lam)
+    else:
+        _, vjp = jax.vjp(lambda p: free_residual(model, state, eqx.combine(p, p_rest), one, zero),
+                         p_diff)
+        (p_bar,) = vjp(lam)
     p_bar = jax.tree.map(jnp.negative, p_bar)
-    # Fixed translations follow X (x = X + prescribed): the reaction term of the adjoint.
-    N = model.n_nodes
-    fixed_t = model.fixed.reshape(N, 5)[:, :3]
-    x_term = jnp.where(fixed_t, (g - kt_lam).reshape(N, 5)[:, :3], 0.0)
-    p_bar = eqx.tree_at(lambda p: (p.X, p.V), p_bar, (p_bar.X + x_term, jnp.zeros_like(p_bar.V)))
+    if x_perturbed:
+        # Fixed translations follow X (x = X + prescribed): the reaction term of the adjoint.
+        N = model.n_nodes
+        fixed_t = model.fixed.reshape(N, 5)[:, :3]
+        x_term = jnp.where(fixed_t, (g - kt_lam).reshape(N, 5)[:, :3], 0.0)
+        p_bar = eqx.tree_at(lambda p: p.X, p_bar, p_bar.X + x_term)
+    if p_bar.V is not None:  # the directors are fixed geometry data (module notes)
+        p_bar = eqx.tree_at(lambda p: p.V, p_bar, jnp.zeros_like(p_bar.V))
     return p_bar
 
 

@@ -358,10 +358,11 @@ class ShellModel(eqx.Module):
             a = np.eye(3) / 3.0
         a = jnp.broadcast_to(jnp.asarray(a, jnp.float64), (N, 3, 3))
         if directors is None:
-            V = _project_directors(np.asarray(node_normals(self.mesh)), np.asarray(self.symmetry_normal))
+            # jnp, not NumPy: `init_params` may run inside a user's `jax.jit` (the README example)
+            V = _project_directors(node_normals(self.mesh), self.symmetry_normal)
         else:
-            V = np.asarray(directors, float)
-            V = V / np.linalg.norm(V, axis=1, keepdims=True)
+            V = jnp.asarray(directors, jnp.float64)
+            V = V / jnp.linalg.norm(V, axis=1, keepdims=True)
         z = np.zeros((N, 3))
         return ShellParams(
             X=jnp.asarray(self.mesh.points, jnp.float64),
@@ -383,7 +384,7 @@ def _project_directors(V, sym_n):
     """Remove the components of the directors along the symmetry-plane normals (one-sided node
     normals at a symmetry edge would otherwise tilt out of the plane)."""
     V = V * (1.0 - sym_n)  # the normals are global axes: zero those components
-    return V / np.linalg.norm(V, axis=1, keepdims=True)
+    return V / jnp.linalg.norm(V, axis=1, keepdims=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -506,12 +507,41 @@ def _element_fast(De, x0, triads, X, V, t, a, mat, p, closed, m, tangent, elemen
 _CHUNK = 128
 
 
+def padded_rows(n_elements: int) -> np.ndarray:
+    """Row indices `(M_pad,)` of the element arrays the kernels map over: `0 … M−1`, then the
+    last element repeated up to whole chunks of `_CHUNK` (a mesh of at most one chunk is not
+    padded). `jax.lax.map` would otherwise trace and compile the element a second time for the
+    remainder (a separate `vmap`: twice the element code at every kernel call site), and a mesh
+    with a remainder ran its tangent about twice as slowly per element (measured)."""
+    M = int(n_elements)
+    n = M if M <= _CHUNK else -(-M // _CHUNK) * _CHUNK
+    return np.minimum(np.arange(n), M - 1)
+
+
+def _map_elements(f, xs):
+    """`f` mapped over the leading axis of `xs`, whose length is `len(padded_rows(·))`: one
+    `vmap` for a single chunk, else `lax.map` over vmapped chunks of `_CHUNK`."""
+    n = jax.tree.leaves(xs)[0].shape[0]
+    if n <= _CHUNK:
+        return jax.vmap(f)(xs)
+    if n % _CHUNK:
+        raise ValueError(f"_map_elements: {n} rows is not a whole number of chunks of {_CHUNK}")
+    return jax.lax.map(f, xs, batch_size=_CHUNK)
+
+
+def _per_element(tree, M, rows):
+    """Leaves broadcast to `(M, ...)` (scalars) and taken at `rows`."""
+    return jax.tree.map(lambda l: (jnp.broadcast_to(l, (M,) + jnp.shape(l)) if jnp.ndim(l) == 0
+                                   else l)[rows], tree)
+
+
 class PreparedElements(eqx.Module):
     """Per-element data of the reference configuration and the parameters, computed once per
     parameter set by `prepare` and reused by every `residual` / `residual_and_tangent` call.
 
-    **Fields** (leading axis `M` elements; the six integration points are 3 in-plane × 2
-    through the thickness):
+    **Fields** (leading axis `M` elements, padded up to whole chunks by repeating the last
+    element: `len(shell.padded_rows(M))` rows, of which the first `M` are the mesh's; the six
+    integration points are 3 in-plane × 2 through the thickness):
     - `strain_map`: `(M, 6, 5, 6, 6)` symmetric Gram strain maps `Λ`: shell Voigt lamina strains
       `ε_pk = Λ_pk : (q qᵀ − Q_ref)` of the nodal vectors `q = (x0, x1, x2, d0, d1, d2)`
       (positions centred on the element), MITC3 tying included.
@@ -534,14 +564,15 @@ def prepare(model: ShellModel, params: ShellParams) -> PreparedElements:
     to differentiate the residual w.r.t. the parameters, call `prepare` *inside* the
     differentiated function (a `prepared` passed in from outside is a constant to AD).
     """
-    tri = model.mesh.triangles
-    M = tri.shape[0]
-    mat = jax.tree.map(lambda l: jnp.broadcast_to(l, (M,) + jnp.shape(l)) if jnp.ndim(l) == 0 else l,
-                       params.material)
+    M = model.mesh.triangles.shape[0]
+    rows = padded_rows(M)
+    tri = model.mesh.triangles[rows]
     X, V = params.X[tri], params.V[tri]
     qref = jnp.concatenate([X - jnp.mean(X, 1, keepdims=True), V], 1)
-    Lam, Qref, w, data = jax.lax.map(lambda a: _ELEMENTS[model.element]["prepare"](*a),
-                                     (qref, params.thickness, params.a[tri], mat), batch_size=_CHUNK)
+    Lam, Qref, w, data = _map_elements(
+        lambda a: _ELEMENTS[model.element]["prepare"](*a),
+        (qref, _per_element(params.thickness, M, rows), params.a[tri],
+         _per_element(params.material, M, rows)))
     return PreparedElements(strain_map=Lam, gram_ref=Qref, weights=w, material=data)
 
 
@@ -603,16 +634,16 @@ def _vmapped_elements(model, state, params, lam, delta, tangent, prepared=None):
     D = _split(delta, N)
     if prepared is None:
         prepared = prepare(model, params)
-    tri = model.mesh.triangles
-    M = tri.shape[0]
-    mat = jax.tree.map(lambda l: jnp.broadcast_to(l, (M,) + jnp.shape(l)) if jnp.ndim(l) == 0 else l,
-                       params.material)
+    M = model.mesh.triangles.shape[0]
+    rows = padded_rows(M)
+    tri = model.mesh.triangles[rows]
     prep = (prepared.strain_map, prepared.gram_ref, prepared.weights, prepared.material)
     p = lam * params.pressure
-    me = lam * _element_moments(model, params)
+    me = lam * _element_moments(model, params)[rows]
     one = lambda a: _element_prepared(*a[:5], p, model.closed, a[5], tangent, model.element)
-    return jax.lax.map(one, (D[tri], state.x[tri], state.triads[tri], prep, mat, me),
-                       batch_size=_CHUNK)
+    r, K = _map_elements(one, (D[tri], state.x[tri], state.triads[tri], prep,
+                               _per_element(params.material, M, rows), me))
+    return r[:M], (None if K is None else K[:M])
 
 
 def residual(model: ShellModel, state: ShellState, params: ShellParams, lam, delta, prepared=None):

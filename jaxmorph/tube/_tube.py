@@ -31,6 +31,8 @@ jittable, vmappable and differentiable.
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -155,6 +157,9 @@ def angle_between(a, b):
     return jnp.arctan2(_safe_norm(jnp.cross(a, b)), jnp.dot(a, b))
 
 
+# The measures are jitted: called eagerly (summaries, reports, sweeps) each jnp operation would
+# otherwise compile on its own; under an outer trace they inline.
+@functools.partial(jax.jit, static_argnames="degrees")
 def bend_angle(x, x0, ring, base_ring=None, degrees=True):
     """THE bend angle of a tube (seed S8): the rotation of the tip section.
 
@@ -181,6 +186,7 @@ def _unswing(v, n, n0):
     return c * v + jnp.cross(w, v) + (v @ w)[:, None] * w / (1.0 + c)
 
 
+@functools.partial(jax.jit, static_argnames="degrees")
 def twist_angle(x, x0, ring, degrees=True):
     """Twist of the tip section about its own normal (see the module notes): `(−180°, 180°]`,
     positive counter-clockwise about +z. `x`, `x0` `(N, 3)`, `ring` `(n,)` as for
