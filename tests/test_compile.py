@@ -36,9 +36,10 @@ def test_design_run_compiles_each_kernel_once(tmp_path, caplog):
         jax.config.update("jax_log_compiles", False)
     assert s["iterations"] == 3 and s["evaluations"] >= 4
     rec = caplog.records
-    # one forward (equilibrium + factorised tangent), one adjoint gradient, one MMA update
+    # one forward (equilibrium + factorised tangent), one gradient (autodiff through the kept
+    # factorisation, the default), one MMA update
     assert _compiles(rec, "_forward") == 1, [r.getMessage()[:200] for r in rec]
-    assert _compiles(rec, "_gradient") == 1
+    assert _compiles(rec, "_gradient_autodiff") == 1
     assert _compiles(rec, "_update") == 1
 
 

@@ -163,6 +163,17 @@ def test_gradient_check_at_a_design_point():
     res = check_gradient(lambda y: ev.value_and_grad(y)[0], x, grad=g, steps=(1e-4, 1e-5),
                          n_directions=1)
     assert res.passed(1e-5), str(res)
+    # the production gradient (autodiff through `sensitivity.converged`) equals the hand-written
+    # adjoint (`[design] gradient = "adjoint"`) at the same solve, to round-off
+    assert ev.gradient == "autodiff"
+    from jaxmorph.design._run import _gradient_jit
+
+    sv = ev._solved_at(ev._commit(x))
+    fa, ga = _gradient_jit(sv["a"], sv["xf"], sv["state"], sv["fact"], ev.params, ev.model,
+                           ev.solver, ev.built.objective, ev.parameterisation, ev.built.frames)
+    ga = jnp.ravel(ev.filter.transpose(ga))
+    np.testing.assert_allclose(fa, f, rtol=1e-14)
+    np.testing.assert_allclose(g, ga, rtol=0, atol=1e-10 * float(jnp.abs(ga).max()))
 
 
 def test_tensor_parameterisation_constraints_and_rank_one(tmp_path):

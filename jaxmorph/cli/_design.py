@@ -11,7 +11,7 @@ def register(sub):
 
     p = sub.add_parser(
         "design", help="optimise a fibre orientation field so that the inflated shape hits a target",
-        description="Nonlinear MITC3 shell + adjoint + MMA. CASE is a built-in case ("
+        description="Nonlinear MITC3 shell + implicit-differentiation gradient + MMA. CASE is a built-in case ("
         + ", ".join(BUILTIN_CASES) + ") or 'custom' (everything from -c). A TOML config "
         "(-c) overrides the case field by field, sections [geometry] [material] [load] [design] "
         "[objective] [optimiser] [newton]; see jaxmorph.design.SCHEMA.\n\n"

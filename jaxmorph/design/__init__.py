@@ -18,7 +18,7 @@ paper's six components with g1/g2 constraints), `InPlaneVector`, `DoubleAngle`, 
 
 Problems: `DesignProblem` (validated data; `problem_from_dict`, `load_problem(toml)`,
 `builtin_problem(name, quick)`, `BUILTIN_CASES`: c-shape, s-shape, c-shape-3d, ring-saddle,
-twist). Running: `DesignEvaluator(problem)` (objective + adjoint gradient of the design
+twist). Running: `DesignEvaluator(problem)` (objective + implicit gradient of the design
 variables), `run_design(problem, out_dir, resume)` (MMA with progress, checkpoints, VTU/CSV/PNG/
 JSON outputs and the `design.npz` the Turing stage reads; a checkpoint records
 `problem_signature(problem)` and `check_checkpoint_problem` refuses to resume another problem's),

@@ -102,6 +102,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "filter_radius": ((int, float), 0.0, "nonnegative"),
         "initial_angle_deg": ((int, float), 0.0, "finite"),
         "initial": (str, "uniform", ("uniform", "bending")),
+        "gradient": (str, "autodiff", ("autodiff", "adjoint")),
     },
     "objective": {
         "kind": (str, _ANY, ("centreline", "twist", "saddle", "displacement", "distance",

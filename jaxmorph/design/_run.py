@@ -1,9 +1,12 @@
-"""Running a design problem: nonlinear shell + hand-written adjoint + MMA (or optax), outputs.
+"""Running a design problem: nonlinear shell + implicit-differentiation gradient + MMA (or
+optax), outputs.
 
 `DesignEvaluator(problem)` compiles the two kernels once per mesh: the forward equilibrium with
-the factorised tangent at the solution, and the adjoint gradient (`jaxmorph.sensitivity.
-orientation_gradient`: one transposed solve with the kept factors, closed-form `∂C/∂a`, the
-parameterisation's closed-form VJP, and the transpose of the Helmholtz filter). The optimiser's
+the factorised tangent at the solution, and the gradient — by default `jax.value_and_grad`
+through the parameterisation and `sensitivity.converged` (the implicit function theorem: one
+transposed solve with the kept factors and one residual VJP), or (`[design] gradient =
+"adjoint"`) the hand-written adjoint (`sensitivity.orientation_gradient`: closed-form `∂C/∂a`,
+the parameterisation's closed-form VJP) — and the transpose of the Helmholtz filter. The optimiser's
 `fun(x)` reaches them through a `jax.pure_callback`, so the MMA step and initialisation compile
 without re-tracing the shell (the shell is compiled once, not once per jitted driver function).
 
@@ -94,10 +97,15 @@ class DesignEvaluator:
                            self.lower, self.upper)
         self.constrained = isinstance(self.parameterisation, TensorComponents)
         self.n_constraints = 7 * N if self.constrained else 0
-        self._forward, self._gradient, self._cons = _forward_jit, _gradient_jit, _constraints_jit
+        # `[design] gradient`: autodiff through the implicit equilibrium (default: 22 ms CPU
+        # against the hand-written adjoint's 88 ms on the quick C, equal to 2e-14;
+        # benchmarks/bench_design_gradient.py) or the hand-written adjoint
+        self.gradient = problem.design["gradient"]
+        gradient = _gradient_autodiff_jit if self.gradient == "autodiff" else _gradient_jit
+        self._forward, self._gradient, self._cons = _forward_jit, gradient, _constraints_jit
         self._objective = _objective_jit
         self.n_evals = 0  # equilibria solved
-        self.n_gradients = 0  # adjoint gradients
+        self.n_gradients = 0  # gradients (one transposed solve each)
         # GCMMA only (`run_design` sets it): a trial design whose equilibrium fails evaluates to
         # J = +inf, so the inner loop raises its conservatism and retries a shorter step
         self.tolerate_failures = False
@@ -175,7 +183,8 @@ class DesignEvaluator:
                       bool(warm))
 
     def value_and_grad(self, x):
-        """`(J, dJ/dx (N·k,))` by the nonlinear solve and the hand-written adjoint."""
+        """`(J, dJ/dx (N·k,))` by the nonlinear solve and its gradient (`gradient`: autodiff
+        through the implicit equilibrium, or the hand-written adjoint)."""
         with self._on_device():
             return self._value_and_grad(self._commit(x))
 
@@ -305,6 +314,17 @@ def _gradient(a, xf, state, fact, params, model, solver, objective, par, frames)
     return f, g
 
 
+def _gradient_autodiff(a, xf, state, fact, params, model, solver, objective, par, frames):
+    """As `_gradient`, by autodiff: `jax.value_and_grad` through the parameterisation and the
+    implicit-differentiation equilibrium (`sensitivity.converged`: the forward's state and kept
+    factorisation, no second solve). `a` is `par.tensor(xf, frames)`, rebuilt inside."""
+    def J(x):
+        p = eqx.tree_at(lambda q: q.a, params, par.tensor(x, frames))
+        return objective(S.converged(p, model, solver, state, fact), p)
+
+    return jax.value_and_grad(J)(xf)
+
+
 def _constraints(par, xf, frames, filt):
     N, k = xf.shape
 
@@ -334,6 +354,7 @@ def _design_tensor(x, n, k, filt, par, frames):
 _forward_jit = eqx.filter_jit(_forward)
 _objective_jit = eqx.filter_jit(_objective)
 _gradient_jit = eqx.filter_jit(_gradient)
+_gradient_autodiff_jit = eqx.filter_jit(_gradient_autodiff)
 _constraints_jit = eqx.filter_jit(_constraints)
 _design_tensor_jit = eqx.filter_jit(_design_tensor)  # one program, not ~20 eager operations
 
@@ -759,7 +780,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         "case": problem.name, "description": problem.description,
         "objective_initial": f0, "objective": f, "reduction": f0 / f if f else float("inf"),
         "iterations": int(sol.iterations), "evaluations": ev.n_evals,
-        "gradients": ev.n_gradients,
+        "gradients": ev.n_gradients, "gradient": ev.gradient,
         "failed_evaluations": ev.n_failed,
         "newton_iterations": ev.newton_iterations,  # of this process's solves (warm started)
         "converged": bool(sol.converged),

@@ -5,7 +5,9 @@
   kept factorisation; Newton is never unrolled); `guess` / `use_guess` warm start it from a
   nearby equilibrium. `equilibrium_with_info` adds statistics (`check_converged` raises on its
   failure);
-  `tangent_factorisation` factorises the tangent at a converged state.
+  `tangent_factorisation` factorises the tangent at a converged state; `converged(params,
+  model, solver, state, factorisation)` attaches the same implicit gradient to a state solved
+  earlier (a forward and its gradient in separate programs, no second solve).
 - The hand-written adjoint for orientation variables (closed-form `∂C/∂a`, no autodiff of the
   residual w.r.t. the design): `orientation_gradient`, built from `adjoint_vector` (Kᵀλ = ∂J/∂Δ)
   and `orientation_cotangent` (λᵀ ∂R/∂a element by element).
@@ -16,12 +18,13 @@ from ._equilibrium import (
     EquilibriumInfo,
     NewtonOptions,
     check_converged,
+    converged,
     equilibrium,
     equilibrium_with_info,
     increment_cotangent,
     tangent_factorisation,
 )
 
-__all__ = ["EquilibriumInfo", "NewtonOptions", "check_converged", "equilibrium", "equilibrium_with_info",
+__all__ = ["EquilibriumInfo", "NewtonOptions", "check_converged", "converged", "equilibrium", "equilibrium_with_info",
            "increment_cotangent", "tangent_factorisation", "adjoint_vector",
            "orientation_cotangent", "orientation_gradient"]

@@ -170,6 +170,11 @@ def increment_cotangent(state: ShellState, state_bar: ShellState):
 def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, guess,
                      use_guess):
     state, fact = res
+    return _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver)
+
+
+def _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver):
+    """`p̄ = −(∂R/∂p)ᵀ λ`, `Kᵀ λ = g` (module notes) for the `perturbed` parameters only."""
     g = increment_cotangent(state, state_bar)
     g_free = jnp.where(model.fixed, 0.0, g)
     lam = solver.solve_transpose(fact, g_free)
@@ -199,6 +204,32 @@ def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, 
     if p_bar.V is not None:  # the directors are fixed geometry data (module notes)
         p_bar = eqx.tree_at(lambda p: p.V, p_bar, jnp.zeros_like(p_bar.V))
     return p_bar
+
+
+@eqx.filter_custom_vjp
+def _converged(params, model, solver, state, factorisation):
+    return state
+
+
+@_converged.def_fwd
+def _converged_fwd(perturbed, params, model, solver, state, factorisation):
+    return state, None
+
+
+@_converged.def_bwd
+def _converged_bwd(res, state_bar, perturbed, params, model, solver, state, factorisation):
+    return _implicit_vjp(state, factorisation, state_bar, perturbed, params, model, solver)
+
+
+def converged(params: ShellParams, model: ShellModel, solver, state: ShellState,
+              factorisation) -> ShellState:
+    """`state`, an equilibrium already solved at `params` (load factor 1), made differentiable
+    w.r.t. `params` by the implicit function theorem, exactly as `equilibrium`'s output: the
+    backward pass is one transposed solve with `factorisation` (`tangent_factorisation` at
+    `state`) and one residual VJP. For a forward solve and its gradient in separate programs
+    (e.g. an optimiser that evaluates trial points without gradients): `jax.grad` of
+    `J(converged(params, model, solver, state, fact))` with no second Newton solve."""
+    return _converged(params, model, as_solver(solver, model), state, factorisation)
 
 
 def equilibrium(params: ShellParams, model: ShellModel, solver=None,
