@@ -430,6 +430,13 @@ def test_interrupt_inside_a_callback_is_recognised(capsys, monkeypatch, tmp_path
     wrapped = ValueError("INTERNAL: CpuCallback error calling callback: Traceback (most recent "
                          "call last):\n  File \"x.py\", line 1, in f\nKeyboardInterrupt: ")
     assert _is_interrupt(wrapped) and not _is_interrupt(ValueError("KeyboardInterrupt is a word"))
+    # a wrapped solve failure whose traceback quotes a source line naming KeyboardInterrupt
+    # (e.g. the evaluator's own check) is not an interrupt
+    quoted = ValueError("INTERNAL: CpuCallback error calling callback: Traceback (most recent "
+                        "call last):\n  File \"_run.py\", line 306, in _tolerate\n"
+                        "    and \"KeyboardInterrupt\" not in str(e)):\n"
+                        "equinox.EquinoxRuntimeError: Newton: no convergence at load 0.5")
+    assert not _is_interrupt(quoted)
     # and a failed equilibrium inside the optimiser's callback is a solve failure (saved state,
     # one line), not an unexplained multi-line error
     from jaxmorph.design._run import _first_line, _is_solve_failure

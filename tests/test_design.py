@@ -8,11 +8,12 @@ iterations; all tube cases share one compiled forward model."""
 
 import json
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmorph import design, mesh, shell
+from jaxmorph import design, linalg, mesh, shell
 from jaxmorph.cli import main as cli_main
 from jaxmorph.testing import check_gradient
 
@@ -331,3 +332,24 @@ def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):
     assert s["gradients"] == s["iterations"] + 1 and len(calls) == 4, (s, len(calls))
     # MMA has no inner loop to recover with: there the failure stays an error
     assert not design.DesignEvaluator(p).tolerate_failures
+
+
+def test_pure_objective_function_grad_and_vmap():
+    # `objective_function`: J(x) closes over the problem (no registry, no cache); jax.grad is
+    # implicit differentiation and equals the evaluator's production gradient at a cold solve;
+    # with the (jittable) dense solver, vmap evaluates two designs at once.
+    over = _over("c-shape", design={"parameterisation": "vector"}, newton={"n_steps": 3})
+    p = design.builtin_problem("c-shape", overrides=over)
+    J, su = design.objective_function(p, solver="dense")
+    assert isinstance(su.solver, linalg.DenseLU)
+    rng = np.random.default_rng(5)
+    xs = jnp.stack([su.x0, su.x0 + 0.2 * jnp.asarray(rng.uniform(-1, 1, su.x0.shape))])
+    xs = jnp.clip(xs, su.lower, su.upper)
+    fs, gs = jax.jit(jax.vmap(jax.value_and_grad(J)))(xs)
+    ev = design.DesignEvaluator(p, solver=su.solver)
+    for i in range(2):
+        ev.reset_warm_start()
+        f, g = ev.value_and_grad(xs[i])
+        np.testing.assert_allclose(fs[i], f, rtol=1e-9)
+        np.testing.assert_allclose(gs[i], g, rtol=0, atol=1e-7 * float(jnp.abs(g).max()))
+    assert not np.allclose(fs[0], fs[1])  # two different designs

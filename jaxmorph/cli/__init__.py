@@ -18,6 +18,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from .._interrupt import is_interrupt as _is_interrupt  # a Ctrl-C that jax wrapped
 from . import _demo, _design, _mesh, _pattern, _refine, _verify, _export, _sweep, _run
 
 _COMMANDS = (_mesh, _demo, _pattern, _verify, _refine, _design, _sweep, _export, _run)
@@ -104,15 +105,6 @@ def _one_line(e: BaseException) -> str:
     text = str(e).strip() or type(e).__name__
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     return lines[0] + (" (...; --debug for the full message)" if len(lines) > 1 else "")
-
-
-def _is_interrupt(e: BaseException) -> bool:
-    # Ctrl-C inside a jax.pure_callback surfaces as an error that wraps the interrupt: a
-    # runtime error, or (jax 0.12, measured with a real SIGINT) a ValueError "INTERNAL:
-    # CpuCallback error calling callback: Traceback ... KeyboardInterrupt"
-    text = str(e)
-    return "KeyboardInterrupt" in text and (type(e).__name__.endswith("RuntimeError")
-                                            or "CpuCallback error" in text)
 
 
 def main(argv=None) -> int:

@@ -35,13 +35,90 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import io, materials, optim, shell, tube
+from .. import io, linalg, materials, optim, shell, tube
 from .. import sensitivity as S
+from .._interrupt import is_interrupt
 from ._filter import helmholtz_filter
 from ._objectives import (CurveDistance, LengthChange, Scaled, SectionTangents, TipPosition,
                           TipTangent, WeightedSum)
 from ._orientation import TensorComponents, orientation, rank_one_defect
-from ._problem import DesignProblem, check_problem_size
+from ._problem import BuiltProblem, DesignProblem, check_problem_size
+
+
+class DesignSetup(eqx.Module):
+    """The concrete pieces of a design run (`design_setup(problem)`): `built` (`BuiltProblem`),
+    `model` (`ShellModel`), `params` (`ShellParams` at the design pressure, orientation to be
+    set), `solver`, `parameterisation`, `filter` (or None), `options` (`NewtonOptions`),
+    `n_nodes`, `n_vars` (k per node), `lower`, `upper`, `x0` `(N·k,)` bounds and start."""
+
+    built: BuiltProblem
+    model: shell.ShellModel
+    params: shell.ShellParams
+    solver: object
+    parameterisation: object
+    filter: object
+    options: S.NewtonOptions
+    n_nodes: int = eqx.field(static=True)
+    n_vars: int = eqx.field(static=True)
+    lower: jax.Array
+    upper: jax.Array
+    x0: jax.Array
+
+
+def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
+    """Build the mesh, model, parameters, solver and start design of `problem` (host side, once).
+    `solver`: an `AbstractLinearSolver` for the model's pattern, or a backend name of
+    `linalg.make_solver` (default: the package's one policy, `shell.make_default_solver`; a
+    jittable one, `"dense"` or `"klu"`, for `objective_function` under `vmap`)."""
+    b = problem.build()
+    m = b.mesh
+    model = shell.ShellModel.build(m, list(b.bcs))
+    mp = problem.material
+    law = shell.StVenantKirchhoff(materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"], mp["nu"]))
+    ld = problem.load
+    params = model.init_params(law, thickness=ld["thickness"], pressure=ld["pressure_kpa"] * 1e-3)
+    par = orientation(problem.design["parameterisation"])
+    r = problem.design["filter_radius"]
+    filt = helmholtz_filter(m, float(r)) if r > 0 else None
+    # the package's one default-solver policy (by measurement: dense LU only for tiny systems)
+    if solver is None:
+        solver = shell.make_default_solver(model)
+    elif isinstance(solver, str):
+        solver = linalg.make_solver(model.pattern, solver)
+    nw = problem.newton
+    options = S.NewtonOptions(n_steps=nw["n_steps"], rtol=nw["rtol"], max_iter=nw["max_iter"],
+                              max_rotation=float(nw["max_rotation"]))
+    N, k = m.n_nodes, par.n_vars
+    lo, up = par.bounds(N)
+    lower, upper = jnp.ravel(lo), jnp.ravel(up)
+    if problem.design["initial"] == "bending":  # the two-sided layout along the target
+        from ._problem import bending_start
+
+        theta = jnp.asarray(bending_start(problem.objective, problem.geometry["length"], m.points))
+    else:
+        theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
+    x0 = jnp.clip(jnp.ravel(par.from_angle(theta, b.frames)), lower, upper)
+    return DesignSetup(b, model, params, solver, par, filt, options, N, k, lower, upper, x0)
+
+
+def objective_function(problem: DesignProblem, solver=None):
+    """The design objective as one pure function: `(J, setup)`, `J(x) -> J` (scalar) at the
+    flat design variables `x` `(N·k,)`, closing over the model, the parameters at the design
+    pressure, the solver and the objective of `design_setup(problem, solver)` (`setup.x0`,
+    `setup.lower`, `setup.upper`). No registry, no cache, no warm start: each call solves the
+    equilibrium from the undeformed state (`sensitivity.equilibrium`), so `jax.grad(J)` is
+    implicit differentiation, `jax.jit(J)` one program, and with a jittable solver
+    (`linalg.DenseLU`, KLU) `jax.vmap(jax.value_and_grad(J))` evaluates many designs at once.
+    The run loop (`run_design`) uses the same pieces with warm starts between its iterates."""
+    su = design_setup(problem, solver)
+    N, k = su.n_nodes, su.n_vars
+
+    def J(x):
+        _, a = _design_tensor(x, N, k, su.filter, su.parameterisation, su.built.frames)
+        p = eqx.tree_at(lambda q: q.a, su.params, a)
+        return su.built.objective(S.equilibrium(p, su.model, su.solver, su.options), p)
+
+    return J, su
 
 
 class DesignEvaluator:
@@ -59,44 +136,22 @@ class DesignEvaluator:
 
     def __init__(self, problem: DesignProblem, solver=None):
         self.problem = problem
-        self.built = b = problem.build()
-        m = b.mesh
-        self.model = shell.ShellModel.build(m, list(b.bcs))
-        mp = problem.material
-        law = shell.StVenantKirchhoff(materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"], mp["nu"]))
-        ld = problem.load
-        self.params = self.model.init_params(law, thickness=ld["thickness"],
-                                             pressure=ld["pressure_kpa"] * 1e-3)
-        self.parameterisation = orientation(problem.design["parameterisation"])
-        r = problem.design["filter_radius"]
-        self.filter = helmholtz_filter(m, float(r)) if r > 0 else None
-        # the package's one default-solver policy (by measurement: dense LU only for tiny systems)
-        self.solver = shell.make_default_solver(self.model) if solver is None else solver
+        su = design_setup(problem, solver)
+        self.built = su.built
+        self.model, self.params, self.solver = su.model, su.params, su.solver
+        self.parameterisation, self.filter, self.options = su.parameterisation, su.filter, su.options
         self.device = jax.devices()[0]
         nw = problem.newton
-        self.options = S.NewtonOptions(n_steps=nw["n_steps"], rtol=nw["rtol"], max_iter=nw["max_iter"],
-                                       max_rotation=float(nw["max_rotation"]))
         # Warm start (`[newton] warm_start`): each equilibrium starts at the full load from the
         # previous evaluation's state and falls back to the load path if that fails (late MMA
         # iterates: 6-12 Newton iterations instead of 50-90). The first one is cold; one
         # compiled forward serves both (the flag is traced).
         self.warm_start = bool(nw["warm_start"])
         self.newton_iterations = 0
-        N, k = m.n_nodes, self.parameterisation.n_vars
-        self.n_nodes, self.n_vars = N, k
-        lo, up = self.parameterisation.bounds(N)
-        self.lower, self.upper = jnp.ravel(lo), jnp.ravel(up)
-        if problem.design["initial"] == "bending":  # the two-sided layout along the target
-            from ._problem import bending_start
-
-            theta = jnp.asarray(bending_start(problem.objective, problem.geometry["length"],
-                                              m.points))
-        else:
-            theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
-        self.x0 = jnp.clip(jnp.ravel(self.parameterisation.from_angle(theta, b.frames)),
-                           self.lower, self.upper)
+        self.n_nodes, self.n_vars = su.n_nodes, su.n_vars
+        self.lower, self.upper, self.x0 = su.lower, su.upper, su.x0
         self.constrained = isinstance(self.parameterisation, TensorComponents)
-        self.n_constraints = 7 * N if self.constrained else 0
+        self.n_constraints = 7 * su.n_nodes if self.constrained else 0
         # `[design] gradient`: autodiff through the implicit equilibrium (default: 22 ms CPU
         # against the hand-written adjoint's 88 ms on the quick C, equal to 2e-14;
         # benchmarks/bench_design_gradient.py) or the hand-written adjoint
@@ -249,7 +304,7 @@ class DesignEvaluator:
     def _tolerate(self, e):
         """Re-raise `e` unless it is a failed equilibrium that this run tolerates (GCMMA)."""
         if not (self.tolerate_failures and type(e).__name__ in _SOLVE_ERRORS
-                and "KeyboardInterrupt" not in str(e)):
+                and not is_interrupt(e)):
             raise e
         self.n_failed += 1
 
@@ -596,7 +651,7 @@ def _raise_solve_failure(problem, ev, x, out, error):
     to find the last converged load, whose state is written to `out/failed_state.vtu` (with
     displacements) and `out/failed_state.npz` (bundle: `x`, `displacement`, `a`; metadata:
     load factor, pressure, Newton's reason)."""
-    if "KeyboardInterrupt" in str(error) or not _is_solve_failure(error) or x is None:
+    if is_interrupt(error) or not _is_solve_failure(error) or x is None:
         raise error
     P = float(problem.load["pressure_kpa"])
     nw = problem.newton
