@@ -40,7 +40,9 @@ def enable(directory=None, min_compile_seconds: float = 0.0) -> Path | None:
     **Arguments:**
     - `directory`: where to keep compiled executables (default `default_directory()`).
     - `min_compile_seconds`: only programs that took at least this long to compile are written
-      (small ones are faster to recompile than to read).
+      (default 0: every program; the ~190 small ones of a design's set-up, 20–40 ms each to
+      compile, cost a quick C-shape design ~5 s per run when left out — measured,
+      benchmarks/README.md, session 9).
 
     Call it before the process compiles anything: JAX opens its cache at the first compilation.
 
