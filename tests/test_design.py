@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmorph import design, linalg, mesh, shell
+from jaxmorph import design, linalg, mesh, optim, shell
 from jaxmorph.cli import main as cli_main
 from jaxmorph.testing import check_gradient
 
@@ -334,22 +334,42 @@ def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):
     assert not design.DesignEvaluator(p).tolerate_failures
 
 
-def test_pure_objective_function_grad_and_vmap():
-    # `objective_function`: J(x) closes over the problem (no registry, no cache); jax.grad is
-    # implicit differentiation and equals the evaluator's production gradient at a cold solve;
-    # with the (jittable) dense solver, vmap evaluates two designs at once.
-    over = _over("c-shape", design={"parameterisation": "vector"}, newton={"n_steps": 3})
+
+
+def test_pure_objective_and_the_design_loop_in_lax():
+    # `objective_function`: J(x) closes over the problem (no registry, no cache), its gradient
+    # by jax.grad (implicit differentiation) equals the evaluator's; `solve_compiled`: the whole
+    # MMA design (Newton solves, gradients, MMA steps) in one lax.while_loop with the (jittable)
+    # dense solver follows the host loop (the evaluator through its callback, cold solves, the
+    # same solver) to round-off; vmapped over two start designs, each member is its own design.
+    over = _over("c-shape", design={"parameterisation": "vector"}, newton={"n_steps": 3},
+                 optimiser={"max_iter": 3})
     p = design.builtin_problem("c-shape", overrides=over)
-    J, su = design.objective_function(p, solver="dense")
+    solve, su = design.solve_compiled(p, solver="dense")
     assert isinstance(su.solver, linalg.DenseLU)
     rng = np.random.default_rng(5)
-    xs = jnp.stack([su.x0, su.x0 + 0.2 * jnp.asarray(rng.uniform(-1, 1, su.x0.shape))])
-    xs = jnp.clip(xs, su.lower, su.upper)
-    fs, gs = jax.jit(jax.vmap(jax.value_and_grad(J)))(xs)
+    x1 = jnp.clip(su.x0 + 0.3 * jnp.asarray(rng.uniform(-1, 1, su.x0.shape)), su.lower, su.upper)
     ev = design.DesignEvaluator(p, solver=su.solver)
+    ev.warm_start = False
+    opt = design._run.make_optimiser(p, False)
+    stop = optim.Stopping(max_iter=3, kkt_tol=1e-9, ftol=float(p.optimiser["ftol"]))
+    host = optim.run_host(opt, ev.fun, su.x0, ev.lower, ev.upper, stop)
+    lax = jax.jit(solve)(su.x0)
+    assert int(host.iterations) == int(lax.iterations) == 3
+    np.testing.assert_allclose(lax.state.history.f[:4], host.state.history.f[:4], rtol=1e-10)
+    np.testing.assert_allclose(lax.x, host.x, rtol=0, atol=1e-10)
+    # the pure objective and its gradient at the host's last iterate
+    J, _ = design.objective_function(p, solver=su.solver)
+    ev.reset_warm_start()
+    f, g = ev.value_and_grad(host.x)
+    fj, gj = jax.jit(jax.value_and_grad(J))(host.x)
+    np.testing.assert_allclose(fj, f, rtol=1e-10)
+    np.testing.assert_allclose(gj, g, rtol=0, atol=1e-8 * float(jnp.abs(g).max()))
+    # a batch of two designs in one program: each improves on its start, reports J at its x
+    sols = jax.jit(jax.vmap(solve))(jnp.stack([su.x0, x1]))
+    Jj = jax.jit(J)
     for i in range(2):
-        ev.reset_warm_start()
-        f, g = ev.value_and_grad(xs[i])
-        np.testing.assert_allclose(fs[i], f, rtol=1e-9)
-        np.testing.assert_allclose(gs[i], g, rtol=0, atol=1e-7 * float(jnp.abs(g).max()))
-    assert not np.allclose(fs[0], fs[1])  # two different designs
+        h = sols.state.history.f[i]
+        assert int(sols.iterations[i]) == 3 and float(sols.f[i]) < float(h[0])
+        np.testing.assert_allclose(Jj(sols.x[i]), sols.f[i], rtol=1e-10)
+    assert not np.allclose(sols.x[0], sols.x[1])

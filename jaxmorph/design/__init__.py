@@ -20,7 +20,8 @@ Problems: `DesignProblem` (validated data; `problem_from_dict`, `load_problem(to
 `builtin_problem(name, quick)`, `BUILTIN_CASES`: c-shape, s-shape, c-shape-3d, ring-saddle,
 twist). The objective as one pure function: `objective_function(problem)` -> `(J, setup)`
 (`J(x)` jittable, `jax.grad` by implicit differentiation, vmappable with a jittable solver;
-`design_setup` the pieces). Running: `DesignEvaluator(problem)` (objective + implicit gradient of the design
+`design_setup` the pieces); `solve_compiled(problem)` the whole design loop in one
+`lax.while_loop` for a jittable solver (vmappable over start points). Running: `DesignEvaluator(problem)` (objective + implicit gradient of the design
 variables), `run_design(problem, out_dir, resume)` (MMA with progress, checkpoints, VTU/CSV/PNG/
 JSON outputs and the `design.npz` the Turing stage reads; a checkpoint records
 `problem_signature(problem)` and `check_checkpoint_problem` refuses to resume another problem's),
@@ -52,11 +53,12 @@ from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, bendi
                        read_toml, resolve_curve_file, section_targets, target_centreline,
                        target_curve)
 from ._run import (DesignEvaluator, DesignSetup, check_checkpoint_problem, design_setup,
-                   objective_function, problem_signature, run_design, unrolled_fibres)
+                   objective_function, problem_signature, run_design, solve_compiled,
+                   unrolled_fibres)
 from ..tube import bend_angle, twist_angle  # the one definition (jaxmorph.tube), re-exported
 from ..linalg import format_gib, machine_memory  # re-exported (the memory guards live in linalg)
 
-__all__ = ["DesignSetup", "design_setup", "objective_function", "bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
+__all__ = ["DesignSetup", "design_setup", "objective_function", "solve_compiled", "bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",
            "TipTangent", "SectionTangents", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
            "read_curve", "prepare_curve", "target_curve", "section_targets",

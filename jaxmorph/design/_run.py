@@ -121,6 +121,38 @@ def objective_function(problem: DesignProblem, solver=None):
     return J, su
 
 
+def solve_compiled(problem: DesignProblem, solver="dense"):
+    """The whole design as one pure function: MMA / GCMMA / optax steps, Newton solves and
+    gradients in one `lax.while_loop` (`optim.solve` on `objective_function`), for a jittable
+    linear solver (`"dense"`, `"klu"`). No warm starts (each equilibrium is solved from the
+    undeformed state), no checkpoints or progress: the host loop (`run_design`) has those.
+
+    **Arguments:** `problem` (a `DesignProblem` without constraints: not the `tensor`
+    parameterisation); `solver` as in `design_setup`.
+
+    **Returns:** `(solve, setup)`: `solve(x0) -> optim.Solution`, pure (call it under `jax.jit`;
+    `jax.vmap` over start points runs a batch of designs in one program), and the
+    `DesignSetup`.
+    """
+    J, su = objective_function(problem, solver)
+    if isinstance(su.parameterisation, TensorComponents):
+        raise ValueError("solve_compiled: the tensor parameterisation has constraints; use "
+                         "run_design (or parameterisation 'vector', 'double-angle', 'angle')")
+    opt = make_optimiser(problem, False)
+    o = problem.optimiser
+    stop = optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]))
+    n = su.n_nodes * su.n_vars
+
+    def fun(x):
+        f, df = jax.value_and_grad(J)(x)
+        return optim.Evaluation(f, jnp.zeros((0,), f.dtype), df, jnp.zeros((0, n), f.dtype))
+
+    def solve(x0):
+        return optim.solve(opt, fun, x0, su.lower, su.upper, stop)
+
+    return solve, su
+
+
 class DesignEvaluator:
     """Objective and adjoint gradient of a `DesignProblem` at design variables `x (N·k,)`.
 
