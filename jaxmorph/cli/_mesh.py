@@ -73,15 +73,11 @@ def check_mesh_size(geometry: dict, memory=None) -> float:
     `geometry["nodes"]`) will not fit in `memory` (default: the machine's), before generating.
     Returns the node estimate."""
     from ..design import geometry_nodes
-    from ..linalg import format_gib, machine_memory
+    from ..linalg import check_memory
 
     nodes = geometry["nodes"] if "nodes" in geometry else geometry_nodes(geometry)
-    mem = machine_memory() if memory is None else memory
-    need = nodes * _BYTES_PER_NODE
-    if mem is not None and need > mem:
-        raise ValueError(f"mesh too large: about {nodes:.3g} nodes, an estimated {format_gib(need)} "
-                         f"to generate and write, but this machine has {format_gib(mem)}; use fewer "
-                         "nodes (--n-circ, --n-axial, ...)")
+    check_memory(nodes * _BYTES_PER_NODE, f"mesh too large: about {nodes:.3g} nodes to generate "
+                 "and write", "use fewer nodes (--n-circ, --n-axial, ...)", memory)
     return nodes
 
 

@@ -108,18 +108,15 @@ def check_refine_size(n_nodes: int, n_triangles: int, refine: int, memory: int |
     """Refuse `refine` midpoint subdivisions whose estimated memory (each level: 4x triangles,
     ~4x nodes) exceeds `memory` (default: this machine's physical memory), before subdividing.
     Returns the estimate dict (`nodes`, `triangles`, `bytes`)."""
-    from ..linalg import machine_memory
+    from ..linalg import check_memory
 
     f = 4.0 ** int(refine)
     est = {"nodes": n_nodes * f, "triangles": n_triangles * f}
     est["bytes"] = est["nodes"] * _RD_BYTES_PER_NODE + est["triangles"] * _RD_BYTES_PER_TRIANGLE
-    mem = machine_memory() if memory is None else memory
-    if mem is not None and est["bytes"] > mem:
-        raise ValueError(
-            f"refine {refine}: {n_nodes} nodes refined {refine} times gives about "
-            f"{est['nodes']:.3g} nodes and {est['triangles']:.3g} triangles, an estimated "
-            f"{est['bytes'] / 2**30:.3g} GiB for the reaction–diffusion run (at least), but this "
-            f"machine has {mem / 2**30:.3g} GiB; use a smaller refine")
+    check_memory(est["bytes"],
+                 f"refine {refine}: {n_nodes} nodes refined {refine} times gives about "
+                 f"{est['nodes']:.3g} nodes and {est['triangles']:.3g} triangles for the "
+                 "reaction–diffusion run", "use a smaller refine", memory)
     return est
 
 
