@@ -205,14 +205,17 @@ class DesignEvaluator:
 
     # -- pieces ----------------------------------------------------------------------------
 
+    def _design_tensor(self, x):
+        return _design_tensor_jit(x, self.n_nodes, self.n_vars, self.filter,
+                                  self.parameterisation, self.built.frames)
+
     def filtered(self, x):
         """`(N, k)` the (filtered) nodal variables of the flat design `x`."""
-        xn = jnp.reshape(x, (self.n_nodes, self.n_vars))
-        return xn if self.filter is None else self.filter(xn)
+        return self._design_tensor(x)[0]
 
     def tensor(self, x):
-        """`(N, 3, 3)` orientation tensors of the design `x`."""
-        return self.parameterisation.tensor(self.filtered(x), self.built.frames)
+        """`(N, 3, 3)` orientation tensors of the design `x` (those the solves use)."""
+        return self._design_tensor(x)[1]
 
     def fibre(self, x):
         """`(N, 3)` unit fibre vectors (principal eigenvectors of `a`)."""
@@ -306,8 +309,7 @@ class DesignEvaluator:
         key = np.asarray(x).tobytes()
         if self._solved is not None and self._solved["key"] == key:
             return self._solved
-        xf, a = _design_tensor_jit(x, self.n_nodes, self.n_vars, self.filter,
-                                   self.parameterisation, self.built.frames)
+        xf, a = self._design_tensor(x)
         st, fact = self._solve(a)
         self.n_evals += 1
         self._solved = {"key": key, "xf": xf, "a": a, "state": st, "fact": fact, "result": None}
