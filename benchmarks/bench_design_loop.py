@@ -34,7 +34,7 @@ def main(max_iter=60):
     print("|---|---|---|---|---|---|---|")
     ev = design.DesignEvaluator(p)
     opt = design._run.make_optimiser(p, False)
-    stop = optim.Stopping(max_iter=max_iter, kkt_tol=1e-9, ftol=float(p.optimiser["ftol"]))
+    stop = design._run.make_stopping(p)
     for call in ("first", "second"):
         ev.reset_warm_start()
         t = clock()

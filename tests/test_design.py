@@ -352,7 +352,7 @@ def test_pure_objective_and_the_design_loop_in_lax():
     ev = design.DesignEvaluator(p, solver=su.solver)
     ev.warm_start = False
     opt = design._run.make_optimiser(p, False)
-    stop = optim.Stopping(max_iter=3, kkt_tol=1e-9, ftol=float(p.optimiser["ftol"]))
+    stop = design._run.make_stopping(p)  # the problem's max_iter = 3
     host = optim.run_host(opt, ev.fun, su.x0, ev.lower, ev.upper, stop)
     lax = jax.jit(solve)(su.x0)
     assert int(host.iterations) == int(lax.iterations) == 3

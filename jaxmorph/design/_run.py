@@ -139,8 +139,7 @@ def solve_compiled(problem: DesignProblem, solver="dense"):
         raise ValueError("solve_compiled: the tensor parameterisation has constraints; use "
                          "run_design (or parameterisation 'vector', 'double-angle', 'angle')")
     opt = make_optimiser(problem, False)
-    o = problem.optimiser
-    stop = optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]))
+    stop = make_stopping(problem)
     n = su.n_nodes * su.n_vars
 
     def fun(x):
@@ -460,6 +459,12 @@ _design_tensor_jit = eqx.filter_jit(_design_tensor)  # one program, not ~20 eage
 ASYMIN = {"mma": 1e-3, "gcmma": 0.01}
 
 
+def make_stopping(problem: DesignProblem) -> optim.Stopping:
+    """The design runs' stopping rules: `[optimiser] max_iter` and `ftol`, KKT residual 1e-9."""
+    o = problem.optimiser
+    return optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]))
+
+
 def make_optimiser(problem: DesignProblem, constrained: bool):
     o = problem.optimiser
     asymin = float(o["asymin"]) or ASYMIN.get(o["method"], 0.01)
@@ -609,7 +614,7 @@ def run_design(problem: DesignProblem, out_dir, resume: bool = False, progress=s
     opt = make_optimiser(problem, ev.constrained)
     ev.tolerate_failures = isinstance(opt, optim.GCMMA)
     o = problem.optimiser
-    stop = optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]))
+    stop = make_stopping(problem)
     fun = _EvaluatorFun(jnp.asarray(ev.key, jnp.int32), ev.n_nodes * ev.n_vars, ev.n_constraints)
     try:
         f0 = float(ev.value_and_grad(ev.x0)[0])
