@@ -336,28 +336,39 @@ def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):
 
 
 
-def test_pure_objective_and_the_design_loop_in_lax():
+def test_pure_objective_and_the_design_loop_in_lax(tmp_path):
     # `objective_function`: J(x) closes over the problem (no registry, no cache), its gradient
     # by jax.grad (implicit differentiation) equals the evaluator's; `solve_compiled`: the whole
-    # MMA design (Newton solves, gradients, MMA steps) in one lax.while_loop with the (jittable)
-    # dense solver follows the host loop (the evaluator through its callback, cold solves, the
-    # same solver) to round-off; vmapped over two start designs, each member is its own design.
+    # MMA design (Newton solves warm started from the previous evaluation's equilibrium,
+    # gradients, MMA steps) in one lax.while_loop with the (jittable) dense solver follows the
+    # host loop (the evaluator through its callback, warm starts, the same solver) to
+    # round-off; a vmapped batch of four start designs equals the four single designs; the
+    # same design in checkpointed compiled chunks, interrupted and resumed, ends where it does.
     over = _over("c-shape", design={"parameterisation": "vector"}, newton={"n_steps": 3},
                  optimiser={"max_iter": 3})
     p = design.builtin_problem("c-shape", overrides=over)
+    assert p.newton["warm_start"]
     solve, su = design.solve_compiled(p, solver="dense")
     assert isinstance(su.solver, linalg.DenseLU)
     rng = np.random.default_rng(5)
-    x1 = jnp.clip(su.x0 + 0.3 * jnp.asarray(rng.uniform(-1, 1, su.x0.shape)), su.lower, su.upper)
     ev = design.DesignEvaluator(p, solver=su.solver)
-    ev.warm_start = False
     opt = design._run.make_optimiser(p, False)
     stop = design._run.make_stopping(p)  # the problem's max_iter = 3
     host = optim.run_host(opt, ev.fun, su.x0, ev.lower, ev.upper, stop)
-    lax = jax.jit(solve)(su.x0)
+    # one compiled while-loop chunk of three iterations: the whole design (the same compiled
+    # programs serve the singles and the checkpointed chunks below; `jax.vmap(solve)` the batch)
+
+    def single(x):
+        return solve.chunks(x, chunk=3)
+
+    lax = single(su.x0)
     assert int(host.iterations) == int(lax.iterations) == 3
     np.testing.assert_allclose(lax.state.history.f[:4], host.state.history.f[:4], rtol=1e-10)
     np.testing.assert_allclose(lax.x, host.x, rtol=0, atol=1e-10)
+    # the carry is the last equilibrium (the next warm start), as the evaluator's
+    st, warm = lax.state.ev.aux
+    assert bool(warm) and ev.guess[1]
+    np.testing.assert_allclose(st.x, ev.guess[0].x, rtol=0, atol=1e-9)
     # the pure objective and its gradient at the host's last iterate
     J, _ = design.objective_function(p, solver=su.solver)
     ev.reset_warm_start()
@@ -365,11 +376,97 @@ def test_pure_objective_and_the_design_loop_in_lax():
     fj, gj = jax.jit(jax.value_and_grad(J))(host.x)
     np.testing.assert_allclose(fj, f, rtol=1e-10)
     np.testing.assert_allclose(gj, g, rtol=0, atol=1e-8 * float(jnp.abs(g).max()))
-    # a batch of two designs in one program: each improves on its start, reports J at its x
-    sols = jax.jit(jax.vmap(solve))(jnp.stack([su.x0, x1]))
-    Jj = jax.jit(J)
-    for i in range(2):
-        h = sols.state.history.f[i]
-        assert int(sols.iterations[i]) == 3 and float(sols.f[i]) < float(h[0])
-        np.testing.assert_allclose(Jj(sols.x[i]), sols.f[i], rtol=1e-10)
+    # a batch of four designs in one program equals the four single designs (perturbed starts:
+    # from the symmetric uniform start x0 the design's direction is a round-off decision, and a
+    # batched program's round-off is not the single one's)
+    starts = jnp.stack([
+        jnp.clip(su.x0 + 0.3 * jnp.asarray(rng.uniform(-1, 1, su.x0.shape)), su.lower, su.upper)
+        for _ in range(4)])
+    sols = jax.jit(jax.vmap(solve))(starts)
+    for i in range(4):
+        one = single(starts[i])
+        assert int(sols.iterations[i]) == int(one.iterations) == 3
+        np.testing.assert_allclose(sols.state.history.f[i], one.state.history.f, rtol=1e-10)
+        np.testing.assert_allclose(sols.x[i], one.x, rtol=0, atol=1e-10)
+        assert float(sols.f[i]) < float(sols.state.history.f[i][0])
     assert not np.allclose(sols.x[0], sols.x[1])
+    # compiled chunks of two iterations with a checkpoint after each: stopped after the
+    # first chunk, resumed from the checkpoint, the same design as in one chunk
+    ck = tmp_path / "design_state.npz"
+    first = solve.chunks(su.x0, chunk=2, checkpoint=ck, callback=lambda s: True)
+    assert int(first.iterations) == 2
+    resumed = solve.chunks(su.x0, chunk=2, checkpoint=ck, resume=True)
+    assert int(resumed.iterations) == 3
+    np.testing.assert_allclose(resumed.x, lax.x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(resumed.state.ev.aux[0].x, st.x, rtol=0, atol=1e-9)
+
+
+_BATCH_CONFIG = """
+[geometry]
+length = 24.0
+radius = 4.0
+n_circ = 6
+[load]
+pressure_kpa = 40.0
+[objective]
+weight_tangent = 1.0
+[newton]
+n_steps = 3
+[design]
+parameterisation = "vector"
+initial = "bending"
+[optimiser]
+method = "mma"
+max_iter = 3
+checkpoint_every = 1
+"""
+
+
+def test_batch_command_runs_variants_in_one_program(tmp_path, capsys):
+    # `jaxmorph design CASE --batch FILE`: four variants of the tiny C (loads, target angle) in
+    # one vmapped program; each member equals its own single compiled design, and its directory
+    # holds run_design's files (design.npz for the pattern stage); malformed batches refused
+    from jaxmorph.cli._design import batch_variants
+
+    cfg, batch = tmp_path / "tiny.toml", tmp_path / "batch.toml"
+    cfg.write_text(_BATCH_CONFIG)
+    batch.write_text("""
+[[variant]]
+label = "p40"
+[[variant]]
+label = "p30"
+load = { pressure_kpa = 30.0 }
+[[variant]]
+objective = { angle_deg = 45.0 }
+[[variant]]
+load = { pressure_kpa = 50.0 }
+objective = { angle_deg = 75.0 }
+""")
+    out = tmp_path / "out"
+    rc = cli_main(["design", "c-shape", "-c", str(cfg), "--batch", str(batch), "-o", str(out),
+                   "--quiet"])
+    assert rc == 0
+    rows = json.loads((out / "batch.json").read_text())["designs"]
+    assert [r["label"] for r in rows] == ["p40", "p30", "02", "03"]
+    labels, overs = batch_variants(batch, design.read_toml(cfg))
+    for r, o in zip(rows, overs):
+        p = design.builtin_problem("c-shape", overrides=o)
+        solve, su = design.solve_compiled(p, solver="dense")
+        one = solve.chunks(su.x0, chunk=3)
+        assert r["iterations"] == int(one.iterations) == 3
+        np.testing.assert_allclose(r["objective"], float(one.f), rtol=1e-10)
+        s = json.loads((out / r["label"] / "summary.json").read_text())
+        assert s["objective"] == r["objective"] and s["problem"]["load"] == p.load
+        assert (out / r["label"] / "design.npz").is_file()
+    assert len({round(r["objective"], 6) for r in rows}) == 4  # four different designs
+    # refused: a variant of another shape (names it), a bad label, a file without variants
+    batch.write_text('[[variant]]\n[[variant]]\ngeometry = { n_circ = 8 }\n')
+    assert cli_main(["design", "c-shape", "-c", str(cfg), "--batch", str(batch), "-o",
+                     str(tmp_path / "x"), "--quiet"]) == 1
+    assert "problem 1 differs from problem 0 in its shape" in capsys.readouterr().err
+    batch.write_text('[[variant]]\nlabel = "../up"\n')
+    assert cli_main(["design", "c-shape", "--batch", str(batch), "-o", str(tmp_path / "x")]) == 1
+    assert "label must be" in capsys.readouterr().err
+    batch.write_text('[load]\npressure_kpa = 3.0\n')
+    assert cli_main(["design", "c-shape", "--batch", str(batch), "-o", str(tmp_path / "x")]) == 1
+    assert "[[variant]] tables only" in capsys.readouterr().err

@@ -155,3 +155,74 @@ def test_state_signature_is_stable(method):
 
     assert sig(s0) == sig(s1)
     assert jax.tree.structure(s0) == jax.tree.structure(s1)
+
+
+def _counting(fun):
+    """`fun` as a `Carried` objective whose carry counts the evaluations it was handed on
+    from, and keeps the last evaluated point."""
+    from jaxmorph.optim import Carried, Evaluation
+
+    def carried(x, aux):
+        n, _ = aux
+        e = fun(x)
+        return Evaluation(e.f, e.g, e.df, e.dg, aux=(n + 1, x))
+
+    return Carried(carried, (jnp.asarray(0, jnp.int32), jnp.zeros(5)))
+
+
+@pytest.mark.parametrize("method", ["mma", "gcmma"])
+def test_carried_objective_sees_the_carry_of_its_current_iterate(method):
+    # the carry advances once per accepted point (the start and each iteration), never from
+    # GCMMA's rejected trial points, in the jitted loop, the host loop and under vmap alike
+    opt, stop = make_optimiser(method), Stopping(max_iter=8, kkt_tol=0.0)
+    fun = _counting(beam)
+    a = jax.jit(lambda x: solve(opt, fun, x, 1.0, 10.0, stop))(X0)
+    b = run_host(opt, fun, X0, 1.0, 10.0, stop)
+    plain = run_host(opt, beam, X0, 1.0, 10.0, stop)
+    for s in (a, b):
+        n, x_last = s.state.ev.aux
+        assert int(n) == int(s.iterations) + 1 == 9
+        np.testing.assert_array_equal(np.asarray(x_last), np.asarray(s.x))
+        # the carry does not change the iterates
+        np.testing.assert_allclose(np.asarray(s.x), np.asarray(plain.x), rtol=1e-12)
+    if method == "gcmma":
+        assert int(b.n_evals) > 9  # trial points were evaluated, and did not advance the carry
+    batch = jax.jit(jax.vmap(lambda x: solve(opt, fun, x, 1.0, 10.0, stop)))(
+        jnp.stack([X0, X0 + 1.0]))
+    np.testing.assert_array_equal(np.asarray(batch.state.ev.aux[0]), [9, 9])
+
+
+def test_chunked_host_loop_equals_the_step_loop_and_resumes(tmp_path):
+    # chunk = 5: compiled while-loop chunks of 5 iterations between host visits; the same
+    # iterates as one step per visit; checkpoints after the chunk that passes a multiple of
+    # checkpoint_every, and a resumed chunked run ends where the uninterrupted one does
+    opt, stop = MMA(), Stopping(max_iter=12, kkt_tol=0.0)
+    steps = run_host(opt, beam, X0, 1.0, 10.0, stop)
+    seen = []
+    chunked = run_host(opt, beam, X0, 1.0, 10.0, stop, chunk=5,
+                       callback=lambda s: seen.append(int(s.iteration)))
+    assert seen == [5, 10, 12]
+    np.testing.assert_allclose(np.asarray(chunked.x), np.asarray(steps.x), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(chunked.state.history.f),
+                               np.asarray(steps.state.history.f), rtol=1e-12)
+    from jaxmorph.optim import load_metadata
+
+    ck = tmp_path / "state.npz"
+
+    class Crash(Exception):
+        pass
+
+    def crash_at_10(s):
+        if int(s.iteration) == 10:
+            raise Crash
+
+    with pytest.raises(Crash):
+        run_host(opt, beam, X0, 1.0, 10.0, stop, chunk=5, checkpoint=ck, checkpoint_every=3,
+                 callback=crash_at_10)
+    assert load_metadata(ck)["iteration"] == 10
+    resumed = run_host(opt, beam, X0, 1.0, 10.0, stop, chunk=5, checkpoint=ck,
+                       checkpoint_every=3, resume=True)
+    assert int(resumed.iterations) == 12
+    assert np.asarray(resumed.x).tobytes() == np.asarray(chunked.x).tobytes()
+    with pytest.raises(ValueError, match="chunk must be an int >= 1"):
+        run_host(opt, beam, X0, 1.0, 10.0, stop, chunk=0)

@@ -21,7 +21,10 @@ Problems: `DesignProblem` (validated data; `problem_from_dict`, `load_problem(to
 twist). The objective as one pure function: `objective_function(problem)` -> `(J, setup)`
 (`J(x)` jittable, `jax.grad` by implicit differentiation, vmappable with a jittable solver;
 `design_setup` the pieces); `solve_compiled(problem)` the whole design loop in one
-`lax.while_loop` for a jittable solver (vmappable over start points). Running: `DesignEvaluator(problem)` (objective + implicit gradient of the design
+`lax.while_loop` for a jittable solver, warm starts carried in the optimiser state (a
+`CompiledDesign`: vmappable over start points, or run in checkpointed compiled chunks);
+`solve_batch(problems)` designs that differ in loads, targets or starts in one vmapped program
+(`run_batch` writes each one's design directory; `jaxmorph design CASE --batch FILE`). Running: `DesignEvaluator(problem)` (objective + implicit gradient of the design
 variables), `run_design(problem, out_dir, resume)` (MMA with progress, checkpoints, VTU/CSV/PNG/
 JSON outputs and the `design.npz` the Turing stage reads; a checkpoint records
 `problem_signature(problem)` and `check_checkpoint_problem` refuses to resume another problem's),
@@ -52,13 +55,14 @@ from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, bendi
                        geometry_nodes, load_problem, problem_from_dict,
                        read_toml, resolve_curve_file, section_targets, target_centreline,
                        target_curve)
-from ._run import (DesignEvaluator, DesignSetup, check_checkpoint_problem, design_setup,
+from ._batch import run_batch, solve_batch
+from ._run import (CompiledDesign, DesignEvaluator, DesignSetup, check_checkpoint_problem, design_setup,
                    objective_function, problem_signature, run_design, solve_compiled,
                    unrolled_fibres)
 from ..tube import bend_angle, twist_angle  # the one definition (jaxmorph.tube), re-exported
 from ..linalg import format_gib, machine_memory  # re-exported (the memory guards live in linalg)
 
-__all__ = ["DesignSetup", "design_setup", "objective_function", "solve_compiled", "bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
+__all__ = ["CompiledDesign", "DesignSetup", "design_setup", "objective_function", "run_batch", "solve_batch", "solve_compiled", "bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",
            "TipTangent", "SectionTangents", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
            "read_curve", "prepare_curve", "target_curve", "section_targets",

@@ -307,10 +307,11 @@ class LengthChange(eqx.Module):
     axis), `target` `Λ̂` (mm; the target curve's arc length)."""
 
     weights: jax.Array
-    target: float
+    target: jax.Array  # an array, not a float: batched designs differ in it (design.solve_batch)
 
     def __init__(self, weights, target):
-        self.weights, self.target = jnp.asarray(np.asarray(weights, float)), float(target)
+        self.weights = jnp.asarray(np.asarray(weights, float))
+        self.target = jnp.asarray(float(target))
 
     def length(self, x):
         """`Λ` (mm) of node positions `x` `(N, 3)`."""
@@ -328,13 +329,13 @@ class TipTwist(eqx.Module):
 
     ring: jax.Array
     reference: jax.Array
-    target: float
+    target: jax.Array  # an array: batched designs differ in it (design.solve_batch)
     scale: float
 
     def __init__(self, ring, reference, target, scale):
         self.ring = jnp.asarray(np.asarray(ring), jnp.int32)
         self.reference = jnp.asarray(np.asarray(reference, float))
-        self.target, self.scale = float(target), float(scale)
+        self.target, self.scale = jnp.asarray(float(target)), float(scale)
 
     def angle(self, x):
         """Twist (rad) of the tip section of node positions `x` `(N, 3)`."""

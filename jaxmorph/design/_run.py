@@ -111,45 +111,91 @@ def objective_function(problem: DesignProblem, solver=None):
     (`linalg.DenseLU`, KLU) `jax.vmap(jax.value_and_grad(J))` evaluates many designs at once.
     The run loop (`run_design`) uses the same pieces with warm starts between its iterates."""
     su = design_setup(problem, solver)
-    N, k = su.n_nodes, su.n_vars
 
     def J(x):
-        _, a = _design_tensor(x, N, k, su.filter, su.parameterisation, su.built.frames)
-        p = eqx.tree_at(lambda q: q.a, su.params, a)
-        return su.built.objective(S.equilibrium(p, su.model, su.solver, su.options), p)
+        return _objective_and_state(su, x)[0]
 
     return J, su
 
 
-def solve_compiled(problem: DesignProblem, solver="dense"):
-    """The whole design as one pure function: MMA / GCMMA / optax steps, Newton solves and
-    gradients in one `lax.while_loop` (`optim.solve` on `objective_function`), for a jittable
-    linear solver (`"dense"`, `"klu"`). No warm starts (each equilibrium is solved from the
-    undeformed state), no checkpoints or progress: the host loop (`run_design`) has those.
+def _objective_and_state(su: DesignSetup, x, guess=None, use_guess=True):
+    """`(J, equilibrium)` at the flat design variables `x` (differentiable in `x`; the state
+    under `stop_gradient`), warm started from `guess` when `use_guess`."""
+    _, a = _design_tensor(x, su.n_nodes, su.n_vars, su.filter, su.parameterisation,
+                          su.built.frames)
+    p = eqx.tree_at(lambda q: q.a, su.params, a)
+    st = S.equilibrium(p, su.model, su.solver, su.options, guess, use_guess)
+    return su.built.objective(st, p), jax.lax.stop_gradient(st)
+
+
+class CompiledDesign:
+    """A design whose every step is compiled (`solve_compiled`): call it, `solve(x0) ->
+    optim.Solution`, for the whole loop in one `lax.while_loop` (pure: `jax.jit(solve)`,
+    `jax.vmap` over start designs), or `solve.chunks(x0, ...)` for the same iterates in
+    compiled chunks with checkpoints and progress between them. (A plain class, hashed by
+    identity, so that `jax.jit(solve)` takes it as a function.)
+
+    **Attributes:** `optimiser`, `fun` (an `optim.Carried` objective: `J` and `jax.grad(J)`
+    at `x`, its carry the last equilibrium `(ShellState, warm)`), `stopping` (the problem's
+    rules), `lower`, `upper` `(N·k,)`.
+    """
+
+    def __init__(self, optimiser, fun: optim.Carried, stopping: optim.Stopping, lower, upper):
+        self.optimiser, self.fun, self.stopping = optimiser, fun, stopping
+        self.lower, self.upper = lower, upper
+
+    def __call__(self, x0) -> optim.Solution:
+        return optim.solve(self.optimiser, self.fun, x0, self.lower, self.upper, self.stopping)
+
+    def chunks(self, x0, *, chunk: int = 10, checkpoint=None, resume: bool = False,
+               callback=None, metadata: dict | None = None) -> optim.Solution:
+        """The same design as `self(x0)`, run as host visits between compiled chunks of
+        `chunk` iterations (`optim.run_host(..., chunk=chunk)`): `callback(state)` after each
+        (return True to stop), a checkpoint of the whole state (the warm-start carry included)
+        after each when `checkpoint` is a path, and `resume=True` continuing from it."""
+        return optim.run_host(self.optimiser, self.fun, x0, self.lower, self.upper,
+                              self.stopping, callback=callback, checkpoint=checkpoint,
+                              checkpoint_every=chunk if checkpoint is not None else 0,
+                              resume=resume, metadata=metadata, chunk=chunk)
+
+
+def solve_compiled(problem: DesignProblem, solver="dense", warm_start=None):
+    """The whole design as compiled code: MMA / GCMMA / optax steps, Newton solves and
+    gradients in `lax.while_loop`s (`optim.solve` on `objective_function`'s `J`), for a
+    jittable linear solver (`"dense"`, `"klu"`). Each equilibrium warm starts from the previous
+    evaluation's (the carry of an `optim.Carried` objective, in the optimiser's state: under
+    `vmap` every design has its own), as the host loop's `DesignEvaluator` does.
 
     **Arguments:** `problem` (a `DesignProblem` without constraints: not the `tensor`
-    parameterisation); `solver` as in `design_setup`.
+    parameterisation); `solver` as in `design_setup`; `warm_start` (default the problem's
+    `[newton] warm_start`; False: every equilibrium from the undeformed state).
 
-    **Returns:** `(solve, setup)`: `solve(x0) -> optim.Solution`, pure (call it under `jax.jit`;
-    `jax.vmap` over start points runs a batch of designs in one program), and the
-    `DesignSetup`.
+    **Returns:** `(solve, setup)`: `solve` a `CompiledDesign` (`solve(x0) -> optim.Solution`,
+    pure, or `solve.chunks(x0, chunk=…, checkpoint=…)`), and the `DesignSetup`.
     """
-    J, su = objective_function(problem, solver)
+    su = design_setup(problem, solver)
     if isinstance(su.parameterisation, TensorComponents):
         raise ValueError("solve_compiled: the tensor parameterisation has constraints; use "
                          "run_design (or parameterisation 'vector', 'double-angle', 'angle')")
     opt = make_optimiser(problem, False)
-    stop = make_stopping(problem)
+    warm = bool(problem.newton["warm_start"]) if warm_start is None else bool(warm_start)
+    # the set-up is data of the objective (a `Partial`'s leaves), not constants of a closure:
+    # `solve.chunks` compiles once for every problem of the same shape, and `solve_batch`
+    # stacks the set-ups of several problems
+    fun = optim.Carried(jax.tree_util.Partial(_carried_evaluation, su, warm),
+                        (su.model.initial_state(su.params), jnp.asarray(False)))
+    return CompiledDesign(opt, fun, make_stopping(problem), su.lower, su.upper), su
+
+
+def _carried_evaluation(su: DesignSetup, warm, x, carry):
+    """`solve_compiled`'s objective: `J` and `jax.grad(J)` at `x`, warm started from the
+    carry's equilibrium `(ShellState, use_guess)`; the new carry is this equilibrium."""
+    guess, use_guess = carry
+    (f, st), df = jax.value_and_grad(
+        lambda y: _objective_and_state(su, y, guess, use_guess), has_aux=True)(x)
     n = su.n_nodes * su.n_vars
-
-    def fun(x):
-        f, df = jax.value_and_grad(J)(x)
-        return optim.Evaluation(f, jnp.zeros((0,), f.dtype), df, jnp.zeros((0, n), f.dtype))
-
-    def solve(x0):
-        return optim.solve(opt, fun, x0, su.lower, su.upper, stop)
-
-    return solve, su
+    return optim.Evaluation(f, jnp.zeros((0,), f.dtype), df, jnp.zeros((0, n), f.dtype),
+                            aux=(st, jnp.asarray(warm)))
 
 
 class DesignEvaluator:
@@ -858,7 +904,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
                     measures["section_tangent_rms_deg"] = float(np.sqrt(np.mean(a ** 2)))
                 elif isinstance(t, LengthChange):
                     measures["centreline_length_mm"] = float(t.length(st.x))
-                    measures["target_length_mm"] = t.target
+                    measures["target_length_mm"] = float(t.target)
         elif hasattr(obj, "target"):
             t = np.asarray(obj.target)
             if t.shape == c.shape:

@@ -12,8 +12,12 @@ Interface (optax-like, state a pytree of arrays):
 Drivers sharing that update:
 - `solve(opt, fun, x0, lower, upper, Stopping(...))`: one `lax.while_loop`, for `jit` and
   `vmap` over problems (each stops on its own).
-- `run_host(...)`: Python loop over a jitted step, with `callback` (progress) and checkpoints
-  every k iterations, `resume=True` continuing bit for bit.
+- `run_host(...)`: Python loop over a jitted step (or, `chunk=k`, over compiled
+  `lax.while_loop` chunks of k iterations), with `callback` (progress) and checkpoints every k
+  iterations, `resume=True` continuing bit for bit.
+
+An objective that carries state between evaluations (warm starts of an inner solve) is a
+`Carried(fun, aux0)`: `fun(x, aux) -> Evaluation(..., aux=new)`, the carry in `state.ev.aux`.
 - `minimize(objective, x0, lower, upper, constraints=..., method="mma"|"gcmma"|"adam"|...)`.
 
 Checkpoints of any pytree: `save_pytree`, `load_pytree` (signature + checksum verified,
@@ -23,7 +27,7 @@ Subproblem solvers (Svanberg 2007): `solve_interior_point` (primal-dual), `solve
 a = 0). Everything runs in float64; float32 input is promoted with a warning.
 """
 
-from ._base import AbstractOptimiser, Evaluation, History, OptState
+from ._base import AbstractOptimiser, Carried, Evaluation, History, OptState
 from ._checkpoint import CheckpointError, load_metadata, load_pytree, save_pytree, tree_signature
 from ._driver import Solution, Stopping, make_fun, make_optimiser, minimize, run, run_host, solve
 from ._mma import GCMMA, MMA, MMAState, kkt_residual
@@ -31,7 +35,7 @@ from ._optax import OptaxMethod, OptaxState, projected_kkt
 from ._subproblem import Subproblem, SubproblemSolution, solve_dual, solve_interior_point
 
 __all__ = [
-    "AbstractOptimiser", "Evaluation", "History", "OptState",
+    "AbstractOptimiser", "Carried", "Evaluation", "History", "OptState",
     "MMA", "GCMMA", "MMAState", "kkt_residual",
     "OptaxMethod", "OptaxState", "projected_kkt",
     "Stopping", "Solution", "solve", "run", "run_host", "minimize", "make_fun", "make_optimiser",

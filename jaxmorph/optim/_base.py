@@ -31,12 +31,69 @@ class Evaluation(eqx.Module):
 
     - `f`: scalar objective; `df`: `Float[Array, "n"]`.
     - `g`: `Float[Array, "m"]` constraint values (feasible when <= 0); `dg`: `Float[Array, "m n"]`.
+    - `aux`: what a `Carried` objective hands to its next evaluation (any pytree of arrays, e.g.
+      a converged equilibrium to warm start from); `None` for plain objectives.
     """
 
     f: Float[Array, ""]
     g: Float[Array, " m"]
     df: Float[Array, " n"]
     dg: Float[Array, "m n"]
+    aux: Any = None
+
+
+class Carried(eqx.Module):
+    """An objective that carries state from one evaluation to the next: `fun(x, aux) ->
+    Evaluation(f, g, df, dg, aux=new_aux)`, first called with `aux0`. Every optimiser passes the
+    carry of its **current iterate** (`state.ev.aux`), so trial points that are rejected (GCMMA's
+    inner loop, a line search) do not advance it, and the carry lives in `OptState`: it is
+    checkpointed, restored and carried through `lax.while_loop` and `vmap` like the rest of the
+    state (its structure must not change between calls). The use: warm starts of an iterative
+    solve inside a compiled design loop (`jaxmorph.design.solve_compiled`).
+
+    **Fields:** `fun`; `aux0` (a pytree of arrays, the first call's carry); `values_fun`
+    (optional `values_fun(x, aux) -> (f, g)`: the bound objective's `values`, see
+    `evaluate_values`).
+    """
+
+    fun: Callable
+    aux0: Any
+    values_fun: Callable | None = None
+
+    def bind(self, aux):
+        """The plain objective `x -> fun(x, aux)` (with `values` when given)."""
+        cls = _Bound if self.values_fun is None else _BoundWithValues
+        return cls(self, self.aux0 if aux is None else aux)
+
+
+class _Bound(eqx.Module):
+    carried: Carried
+    aux: Any
+
+    def __call__(self, x):
+        out = self.carried.fun(x, self.aux)
+        if not isinstance(out, Evaluation) or out.aux is None:
+            raise ValueError("a Carried objective must return an Evaluation with its aux set "
+                             "(the carry for the next evaluation)")
+        return out
+
+
+class _BoundWithValues(eqx.Module):
+    # GCMMA tests `hasattr(fun, "values")`: only a carried objective with `values_fun` has it
+    carried: Carried
+    aux: Any
+
+    def __call__(self, x):
+        return _Bound(self.carried, self.aux)(x)
+
+    def values(self, x):
+        return self.carried.values_fun(x, self.aux)
+
+
+def bind(fun: Callable, aux=None) -> Callable:
+    """`fun` itself, or for a `Carried` objective the plain `x -> fun(x, aux)` (`aux0` when
+    `aux` is None): what the optimisers call."""
+    return fun.bind(aux) if isinstance(fun, Carried) else fun
 
 
 def as_float64(tree, what="the optimiser input"):
@@ -210,7 +267,7 @@ class AbstractOptimiser(eqx.Module):
         """
         name = type(self).__name__
         x0, lower, upper = check_bounds(x0, lower, upper, self.requires_finite_bounds, f"{name}: ")
-        ev = evaluate(fun, x0)
+        ev = evaluate(bind(fun), x0)
         method = self._init_method(ev, x0, lower, upper)
         kkt = self._initial_kkt(ev, x0, lower, upper, method)
         viol = violation(ev.g)
@@ -225,7 +282,7 @@ class AbstractOptimiser(eqx.Module):
 
     def update(self, fun: Callable, state: OptState) -> OptState:
         """One outer iteration; pure, jittable (`eqx.filter_jit(opt.update)`), vmappable."""
-        x, ev, method, kkt, evals = self._step(fun, state)
+        x, ev, method, kkt, evals = self._step(bind(fun, state.ev.aux), state)
         k = state.iteration + 1
         viol = violation(ev.g)
         step = jnp.max(jnp.abs(x - state.x), initial=0.0)

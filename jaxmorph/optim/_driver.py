@@ -77,13 +77,20 @@ def _solution(state: OptState, stop: Stopping) -> Solution:
                     stop.converged(state), state)
 
 
-def run(opt: AbstractOptimiser, fun: Callable, state: OptState, stop: Stopping) -> OptState:
-    """Iterate `opt.update` in a `lax.while_loop` until `stop.done`; pure and jittable.
+def run(opt: AbstractOptimiser, fun: Callable, state: OptState, stop: Stopping,
+        steps=None) -> OptState:
+    """Iterate `opt.update` in a `lax.while_loop` until `stop.done`, or at most `steps`
+    iterations (an int, may be traced: one compiled chunk of a longer run, see `run_host`'s
+    `chunk`); pure and jittable.
 
     Under `vmap` (independent problems) each problem stops on its own: the loop runs while any
     is unfinished and finished ones keep their state.
     """
-    return jax.lax.while_loop(lambda s: ~stop.done(s), lambda s: opt.update(fun, s), state)
+    if steps is None:
+        return jax.lax.while_loop(lambda s: ~stop.done(s), lambda s: opt.update(fun, s), state)
+    end = state.iteration + jnp.asarray(steps, jnp.int32)
+    return jax.lax.while_loop(lambda s: ~stop.done(s) & (s.iteration < end),
+                              lambda s: opt.update(fun, s), state)
 
 
 def solve(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
@@ -103,7 +110,7 @@ def solve(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
 def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
              stop: Stopping = Stopping(), *, callback: Callable | None = None,
              checkpoint=None, checkpoint_every: int = 0, resume: bool = False,
-             step=None, metadata: dict | None = None) -> Solution:
+             step=None, metadata: dict | None = None, chunk: int = 1) -> Solution:
     """Python loop over a jitted `opt.update`: for expensive objectives, progress output and
     checkpoints.
 
@@ -118,6 +125,10 @@ def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
       (e.g. the problem's signature, which `jaxmorph.design.run_design` checks on resume).
     - `step(fun, state)`: the jitted update (default: a module-level `eqx.filter_jit` of
       `opt.update`, compiled once per optimiser/`fun` pair).
+    - `chunk = k > 1`: each host step is one compiled `lax.while_loop` of up to `k` iterations
+      (`run(..., steps=k)`): the loop stays on the device between host visits, and `callback`
+      and checkpoints see the state after each chunk (a checkpoint when the iteration count
+      passed a multiple of `checkpoint_every`). The iterates are those of `chunk = 1`.
 
     Resuming reproduces the uninterrupted run bit for bit (the same compiled step is applied to
     the same restored bits).
@@ -126,7 +137,11 @@ def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
         raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
     if (checkpoint_every > 0 or resume) and checkpoint is None:
         raise ValueError("checkpoint_every > 0 or resume=True needs a checkpoint path")
-    if step is None:
+    if not (isinstance(chunk, int) and chunk >= 1):
+        raise ValueError(f"chunk must be an int >= 1, got {chunk!r}")
+    if step is None and chunk > 1:
+        step = lambda f, s: _run_jit(opt, f, s, stop, jnp.asarray(chunk, jnp.int32))  # noqa: E731
+    elif step is None:
         step = lambda f, s: _update_jit(opt, f, s)  # noqa: E731
     hist = stop.max_iter + 1
     state = None
@@ -147,9 +162,10 @@ def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
                                     "method": type(opt).__name__})
 
     while not bool(stop.done(state)):
+        k0 = int(state.iteration)
         state = step(fun, state)
         k = int(state.iteration)
-        if checkpoint_every and k % checkpoint_every == 0:
+        if checkpoint_every and k // checkpoint_every > k0 // checkpoint_every:
             save(state)
         if callback is not None and callback(state):
             break
@@ -170,6 +186,7 @@ def _init(opt, fun, x0, lower, upper, history):
 # and the Stopping rules are static, so repeated calls with the same objects reuse one compile.
 _update_jit = eqx.filter_jit(_update)
 _init_jit = eqx.filter_jit(_init)
+_run_jit = eqx.filter_jit(run)
 _solve_jit = eqx.filter_jit(lambda opt, fun, x0, lo, up, stop: solve(opt, fun, x0, lo, up, stop))
 
 

@@ -259,7 +259,8 @@ class GCMMA(MMA):
         def attempt(rho0, rho):
             sp = self._subproblem(state, low, upp, alpha, beta, rho0, rho)
             sol = self._solve(sp)
-            ev = Evaluation(*evaluate_values(fun, sol.x), *zeros) if lazy else evaluate(fun, sol.x)
+            ev = (Evaluation(*evaluate_values(fun, sol.x), *zeros, aux=ev0.aux) if lazy
+                  else evaluate(fun, sol.x))
             f0a, ga = sp.approximations(sol.x)
             conservative = (f0a + tol >= ev.f) & jnp.all(ga + tol >= ev.g)
             return sol, ev, f0a, ga, conservative
