@@ -101,6 +101,10 @@ def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
     assert mt.load_kPa == pytest.approx(3.0, rel=0.02), mt.load_kPa
     assert mt.rms_mm < 0.01 * float(np.sqrt(np.mean(np.sum((states[-1].x - X) ** 2, 1))))
     assert 0.3 < mt.path_stiffness_ratio <= 1.0  # well below this tube's pressure maximum
+    # with a design to match, the requested pressure only sizes the first step: asked for
+    # 1.5 kPa, volume control goes on to the design's bend (3 kPa) instead of stopping there
+    low = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=1.5, steps=3)
+    assert low.reached and low.load_kPa == pytest.approx(3.0, rel=0.02), low.load_kPa
     # refine's load: a given pressure as it is; no design recorded: the geometry's default
     meta = {"design": {"directory": None}}
     assert refine.verification_load(m, phase, meta, pressure_kpa=3.0) == {

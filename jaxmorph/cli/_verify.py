@@ -19,7 +19,9 @@ def register(sub):
     p.add_argument("--pressure", type=float, default=None,
                    help="final pressure, kPa (default from the geometry: mu_soft t / R, the soft "
                    "phase's thin-wall inflation-limit scale; 2.4 kPa for the S7 tube, R = 10 mm, "
-                   "1 mm wall, whose pressure maximum is about 2.5 kPa)")
+                   "1 mm wall, whose pressure maximum is about 2.5 kPa); with --control volume "
+                   "and a design to match, only the first step's size: the print is followed "
+                   "until it bends as far as the design, at any pressure")
     p.add_argument("--steps", type=int, default=8, help="pressure steps (default 8)")
     p.add_argument("--thickness", type=float, default=1.0, help="wall thickness, mm (default 1)")
     p.add_argument("--refine", type=int, default=0,

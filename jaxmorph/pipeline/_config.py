@@ -65,7 +65,8 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
 # Turing stage's "no pattern" error), while l = 0.05 gives stripes along the fibres (⟨cos 2δ⟩ =
 # 0.88, 82 % of iso-line length within 15°, period 4.5 mm, stiff area 0.500).
 # The verification follows the print by volume control (through its pressure maximum) until it
-# bends as far as the design (the matched load, `jaxmorph.verify._match`), from 2 kPa steps.
+# bends as far as the design (the matched load, `jaxmorph.verify._match`) at any pressure, from
+# 2 kPa steps (8 kPa / 4: the pressure only sizes the first step when there is a design to match).
 QUICK = {"pattern": {"refine": 2, "l": 0.05},
          "verify": {"steps": 4, "pressure_kpa": 8.0, "control": "volume"}}
 

@@ -104,10 +104,11 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
     """Inflate the two-material tube. **Returns** `(pressures (MPa), states, bend (deg))` for the
     converged steps (pressure control stops at the last converged step if a pressure maximum is
     met, raising `InflationStopped` with that part of the path; volume control follows the
-    path past it until the largest requested pressure, the
-    cavity volume `max_volume_ratio · V₀` or, with `until_bend_deg`, the first state bent at
-    least that far, whichever comes first). A volume step that fails to converge ends the path
-    there: the states so far are returned, not lost."""
+    path past it until the largest requested pressure — or, with `until_bend_deg`, the first
+    state bent at least that far, at any pressure (the requested pressures then only size the
+    first step: a print whose pressure maximum lies below the design's bend is followed through
+    it) — or the cavity volume `max_volume_ratio · V₀`, whichever comes first). A volume step
+    that fails to converge ends the path there: the states so far are returned, not lost."""
     model = shell.ShellModel.build(mesh, tube.boundary_conditions(mesh))
     law = two_phase(phase, stiff, soft)
     tip = tube.tip_ring(mesh)
@@ -143,7 +144,8 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
         state, dv = small.state, v1 - 1.0
         vr = v1
         bent = lambda st: float(tube.bend_angle(st.x, X, tip))  # noqa: E731
-        while ps[-1] < pmax and vr + dv <= max_volume_ratio and len(ps) < 200:
+        while ((until_bend_deg is not None or ps[-1] < pmax) and vr + dv <= max_volume_ratio
+               and len(ps) < 200):
             if until_bend_deg is not None and bent(state) >= until_bend_deg:
                 break
             vr = vr + dv
@@ -275,9 +277,9 @@ def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
     """The print's **matched load** alone (the rule of `verify_pattern`'s matched comparison,
     `jaxmorph.verify._match`): the two-material tube `mesh`, `phase` `(M,)` followed by volume
     control (through pressure maxima) until it bends as far as the design `target`
-    (`read_design_shape` / `pattern_design`), at most to `pressure_kpa` (default twice
-    `default_pressure_kpa` of the geometry; first step `pressure_kpa / steps`) or
-    `max_volume_ratio · V₀`. **Returns** the `Match` (`load_kPa`, `reached`,
+    (`read_design_shape` / `pattern_design`), at any pressure (first step `pressure_kpa /
+    steps`, `pressure_kpa` by default twice `default_pressure_kpa` of the geometry), at most to
+    `max_volume_ratio · V₀` or the first volume step that fails. **Returns** the `Match` (`load_kPa`, `reached`,
     `past_pressure_maximum`, the shapes and distances)."""
     from ._match import match_design
 
@@ -317,8 +319,9 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     orientation design (pressure control, to the pattern's pressures up to the largest one);
     `design_dir` the design directory (default: the one the pattern was made from, when it
     still exists) and `match`: compare the print with the design's own deformed shape at the
-    print's load of equal S8 bend angle (`jaxmorph.verify._match`; volume control then stops
-    once the print is bent that far): `summary["matched"]`, `matched.vtu`, and both bend
+    print's load of equal S8 bend angle (`jaxmorph.verify._match`; volume control then goes on
+    past `pressure_kpa`, through the print's pressure maximum, and stops once the print is bent
+    that far): `summary["matched"]`, `matched.vtu`, and both bend
     curves against the load normalised by each one's matched load in `bend_normalised.png`.
     **Returns:** the summary dict (also written to `summary.json`).
     """
