@@ -196,3 +196,21 @@ def test_coincident_nodes_refused_unless_the_cut_is_intended():
         M.TriMesh.from_arrays(X, tri)
     m = M.TriMesh.from_arrays(X, tri, coincident_nodes=True)
     assert m.n_nodes == len(X) and not m.closed
+
+
+def test_estimated_nodes_follows_the_generators():
+    # the memory guards' node count (no mesh built) against the generated meshes: within 10 %
+    # for tubes (flat or hemispherical caps; the caps' ring count is rounded), exact for rings
+    from jaxmorph import mesh
+
+    for L, R, n, caps in [(80, 5, 8, "flat"), (80, 8, 12, "flat"), (24, 4, 6, "flat"),
+                          (60, 10, 16, "hemisphere"), (40, 5, 24, "flat")]:
+        m = mesh.closed_tube(L, R, n, caps=caps)
+        est = mesh.estimated_nodes({"kind": "tube", "length": L, "radius": R, "n_circ": n,
+                                    "caps": caps})
+        assert abs(est / m.n_nodes - 1) < 0.1, (L, R, n, caps, est, m.n_nodes)
+    assert mesh.estimated_nodes({"kind": "ring", "n_major": 24, "n_minor": 10}) == \
+        mesh.ring_tube(40, 8, 24, 10).n_nodes
+    assert mesh.estimated_nodes({"kind": "tube", "length": 80, "radius": -1, "n_circ": 8}) == 0
+    assert mesh.estimated_nodes({"kind": "tube", "length": 1e7, "radius": 1e-3,
+                                 "n_circ": 8}) > 1e10  # astronomically large, not an overflow

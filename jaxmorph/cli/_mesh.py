@@ -69,13 +69,13 @@ def register(sub):
 
 
 def check_mesh_size(geometry: dict, memory=None) -> float:
-    """Refuse a mesh whose estimated size (`design.geometry_nodes` for tubes and rings, or
+    """Refuse a mesh whose estimated size (`mesh.estimated_nodes` for tubes and rings, or
     `geometry["nodes"]`) will not fit in `memory` (default: the machine's), before generating.
     Returns the node estimate."""
-    from ..design import geometry_nodes
+    from ..mesh import estimated_nodes
     from ..linalg import check_memory
 
-    nodes = geometry["nodes"] if "nodes" in geometry else geometry_nodes(geometry)
+    nodes = geometry["nodes"] if "nodes" in geometry else estimated_nodes(geometry)
     check_memory(nodes * _BYTES_PER_NODE, f"mesh too large: about {nodes:.3g} nodes to generate "
                  "and write", "use fewer nodes (--n-circ, --n-axial, ...)", memory)
     return nodes

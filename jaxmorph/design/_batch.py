@@ -19,7 +19,8 @@ import jax
 import jax.numpy as jnp
 
 from .. import io, optim
-from ._problem import DesignProblem, check_problem_size, geometry_nodes
+from ..mesh import estimated_nodes
+from ._problem import DesignProblem, check_problem_size
 from ._run import DesignEvaluator, solve_compiled, write_outputs
 
 
@@ -88,7 +89,7 @@ def solve_batch(problems, solver="dense", starts=None):
 def default_batch_solver(problem: DesignProblem) -> str:
     """Dense LU while its factorisation is cheap (up to ≈ 2 000 DOFs, 400 nodes), else KLU:
     the jittable backends a batch can use (from the geometry, before building a mesh)."""
-    return "dense" if 5.0 * geometry_nodes(problem.geometry) <= 2000 else "klu"
+    return "dense" if 5.0 * estimated_nodes(problem.geometry) <= 2000 else "klu"
 
 
 def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stderr) -> dict:

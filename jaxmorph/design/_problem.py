@@ -605,23 +605,8 @@ class _DistanceTarget(eqx.Module):
         return 0.5 * (self.distance(state, params) - self.target) ** 2
 
 
-def geometry_nodes(g: dict) -> float:
-    """Approximate node count of the mesh of a `[geometry]` table (`kind` tube or ring, the
-    fields of `SCHEMA`), by the generators' own spacing rules, without building it (float: it
-    may be astronomically large). Invalid values (non-finite, not positive) give 0: the
-    generator then raises its own error naming the argument."""
-    keys = (("length", "radius", "n_circ") if g.get("kind", "tube") == "tube"
-            else ("n_major", "n_minor"))
-    vals = [g.get(k) for k in keys] + ([g["n_axial"]] if g.get("n_axial") is not None else [])
-    if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in vals):
-        return 0.0
-    if g.get("kind", "tube") == "tube":
-        h = 2 * math.pi * g["radius"] / g["n_circ"]
-        n_axial = g.get("n_axial") or max(1, round(g["length"] / h))
-        q = math.pi * g["radius"] / 2 if g.get("caps") == "hemisphere" else g["radius"]
-        n_cap = max(1, round(q / h))
-        return float(g["n_circ"]) * (n_axial - 1) + 2 * (g["n_circ"] * (n_cap + 1) / 2 + 3)
-    return float(g["n_major"]) * g["n_minor"]
+# the generators' node count without building a mesh (jaxmorph.mesh owns the spacing rules)
+geometry_nodes = _mesh.estimated_nodes
 
 
 def estimate_size(p: DesignProblem) -> dict:

@@ -2,7 +2,7 @@
 
 Lengths in mm. Generators (all validated, outward normals, named sets, `uv` coordinates):
 `closed_tube`, `open_cylinder`, `cylindrical_panel`, `hemisphere`, `ring_tube`, `flat_sheet`,
-`sealed_sheet`.
+`sealed_sheet`; `estimated_nodes(geometry)` their node count without building.
 
 Geometry: `element_geometry` (P1 tangent gradients, areas, normals), `triangle_areas`, `surface_area`, `enclosed_volume`, `element_normals`,
 `node_normals`, `element_frames`, `node_frames`, `frames_from_normals`.
@@ -21,6 +21,7 @@ from ._frames import (
 from ._generators import (
     closed_tube,
     cylindrical_panel,
+    estimated_nodes,
     flat_sheet,
     hemisphere,
     open_cylinder,
@@ -42,7 +43,7 @@ from ._trimesh import (
 __all__ = [
     "element_frames", "element_normals", "frames_from_normals", "node_frames", "node_normals",
     "closed_tube", "cylindrical_panel", "flat_sheet", "hemisphere", "open_cylinder",
-    "ring_tube", "sealed_sheet", "aspect_ratios", "check_mesh", "min_angles", "quality_report",
+    "ring_tube", "sealed_sheet", "estimated_nodes", "aspect_ratios", "check_mesh", "min_angles", "quality_report",
     "boundary_edges", "edge_adjacency", "unique_edges", "MeshError", "TriMesh",
     "element_geometry", "enclosed_volume", "surface_area", "triangle_areas", "triangle_normals",
 ]

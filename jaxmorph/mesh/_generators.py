@@ -4,6 +4,8 @@ Every generator returns a validated `TriMesh` with outward normals, named node a
 and surface coordinates `uv` (mm) for unrolling. Lengths in mm.
 """
 
+import math
+
 import numpy as np
 
 from ._revolve import revolve
@@ -299,3 +301,24 @@ def sealed_sheet(width=100.0, height=20.0, nx=50, ny=10, gap=1.0):
             "bottom_center": np.array([bot_id[centre]])}
     esets = {"top": np.arange(len(t_top)), "bottom": len(t_top) + np.arange(len(t_bot))}
     return TriMesh.from_arrays(points, tris, sets, esets, uv)
+
+
+def estimated_nodes(g: dict) -> float:
+    """Approximate node count of the mesh that `closed_tube` (`kind = "tube"`: `length`,
+    `radius`, `n_circ`, optional `n_axial`, `caps`) or `ring_tube` (`kind = "ring"`: `n_major`,
+    `n_minor`) would generate from a geometry table (a design problem's `[geometry]`), by their
+    spacing rules, without building it (float: it may be astronomically large; the memory
+    guards use it before allocating). Invalid values (non-finite, not positive) give 0: the
+    generator then raises its own error naming the argument."""
+    keys = (("length", "radius", "n_circ") if g.get("kind", "tube") == "tube"
+            else ("n_major", "n_minor"))
+    vals = [g.get(k) for k in keys] + ([g["n_axial"]] if g.get("n_axial") is not None else [])
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in vals):
+        return 0.0
+    if g.get("kind", "tube") == "tube":
+        h = 2 * math.pi * g["radius"] / g["n_circ"]
+        n_axial = g.get("n_axial") or max(1, round(g["length"] / h))
+        q = math.pi * g["radius"] / 2 if g.get("caps") == "hemisphere" else g["radius"]
+        n_cap = max(1, round(q / h))
+        return float(g["n_circ"]) * (n_axial - 1) + 2 * (g["n_circ"] * (n_cap + 1) / 2 + 3)
+    return float(g["n_major"]) * g["n_minor"]

@@ -98,9 +98,9 @@ class TubeSweep(eqx.Module):
                 raise ValueError(f"TubeSweep.build: {name} must be finite and > 0, got {v!r}")
         if thickness >= radius:
             raise ValueError(f"TubeSweep.build: thickness ({thickness}) must be < radius ({radius})")
-        from ..design import geometry_nodes
+        from ..mesh import estimated_nodes
 
-        nodes = geometry_nodes({"kind": "tube", "length": length, "radius": radius,
+        nodes = estimated_nodes({"kind": "tube", "length": length, "radius": radius,
                                 "n_circ": n_circ, "n_axial": n_axial})
         est = linalg.shell_memory(nodes, 2.0 * nodes)  # before the mesh is generated
         linalg.check_memory(est["bytes"], f"TubeSweep.build: a tube of length {length}, radius "
