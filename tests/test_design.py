@@ -7,6 +7,9 @@ Small meshes (a 24 mm tube with 6 nodes around, ~100 elements; a 12 × 6 torus) 
 iterations; all tube cases share one compiled forward model."""
 
 import json
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -459,6 +462,20 @@ objective = { angle_deg = 75.0 }
         assert s["objective"] == r["objective"] and s["problem"]["load"] == p.load
         assert (out / r["label"] / "design.npz").is_file()
     assert len({round(r["objective"], 6) for r in rows}) == 4  # four different designs
+    # the first three variants on two host devices (padded to four, two per device), in a
+    # subprocess (the device count is fixed at start): the same designs
+    three = tmp_path / "three.toml"
+    three.write_text(batch.read_text().split("[[variant]]\nload = { pressure_kpa = 50.0 }")[0])
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
+    sub = subprocess.run([sys.executable, "-m", "jaxmorph.cli", "design", "c-shape", "-c", str(cfg),
+                          "--batch", str(three), "-o", str(tmp_path / "sharded"), "--quiet"],
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert sub.returncode == 0, sub.stdout[-2000:] + sub.stderr[-2000:]
+    sh = json.loads((tmp_path / "sharded" / "batch.json").read_text())
+    assert sh["n_devices"] == 2 and [r["label"] for r in sh["designs"]] == ["p40", "p30", "02"]
+    for a, b in zip(sh["designs"], rows):
+        np.testing.assert_allclose(a["objective"], b["objective"], rtol=1e-10)
     # refused: a variant of another shape (names it), a bad label, a file without variants
     batch.write_text('[[variant]]\n[[variant]]\ngeometry = { n_circ = 8 }\n')
     assert cli_main(["design", "c-shape", "-c", str(cfg), "--batch", str(batch), "-o",

@@ -3,7 +3,8 @@
 `solve_batch(problems)` stacks the `solve_compiled` set-ups of problems that share a mesh,
 objective kind, parameterisation, optimiser and stopping rules, and differ in loads, targets,
 materials or start designs, along a leading axis: one compiled `jax.vmap` of the whole design
-loop (each member its own MMA iterates, Newton solves and warm starts). `run_batch` writes each
+loop (each member its own MMA iterates, Newton solves and warm starts), its batch axis split
+over the devices when there are several (`jaxmorph._sharding`, as the sweeps). `run_batch` writes each
 member's design directory (the files of `run_design`, so `jaxmorph pattern` reads any of them)
 and `batch.json`; the command line's `jaxmorph design CASE --batch FILE`.
 """
@@ -19,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import io, optim
+from .._sharding import device_mesh, gather, padded, place
 from ..mesh import estimated_nodes
 from ._problem import DesignProblem, check_problem_size
 from ._run import DesignEvaluator, solve_compiled, write_outputs
@@ -39,7 +41,7 @@ _solve_stacked = eqx.filter_jit(
         lambda a, x: _solve_one(opt, stop, static, a, x))(arrays, x0))
 
 
-def solve_batch(problems, solver="dense", starts=None):
+def solve_batch(problems, solver="dense", starts=None, devices=None, shard=None):
     """Several designs in one vmapped program: problems of the same shape (mesh, objective
     kind, parameterisation, optimiser and stopping rules) that differ in their numbers — loads,
     targets, materials, start designs — each its own MMA loop with its own warm starts
@@ -47,7 +49,10 @@ def solve_batch(problems, solver="dense", starts=None):
 
     **Arguments:** `problems` (a sequence of `DesignProblem`); `solver` a jittable backend
     name (`"dense"`, `"klu"`); `starts` optional `(B, N·k)` start designs (default each
-    problem's own).
+    problem's own); `devices` (default `jax.devices()`) and `shard` (default: when there is
+    more than one device): the batch axis split over the devices (`NamedSharding` on a 1-D
+    mesh, padded to a multiple of the device count by repeating the last design, the padding
+    dropped from the result), as `jaxmorph.sweep` does.
 
     **Returns:** `(run, setups)`: `run()` the batched design (an `optim.Solution` whose leaves
     have a leading axis B; compiled on the first call), and the `DesignSetup`s. A problem whose
@@ -83,7 +88,24 @@ def solve_batch(problems, solver="dense", starts=None):
         raise ValueError(f"solve_batch: starts must have shape {shape}, got {x0.shape}")
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *[_parts(d)[0] for d in designs])
     opt, stop = designs[0].optimiser, designs[0].stopping
-    return (lambda: _solve_stacked(opt, stop, static0, stacked, x0)), setups
+    dm = device_mesh(devices)
+    if shard is None:
+        shard = dm.devices.size > 1
+    if not shard:
+        return (lambda: _solve_stacked(opt, stop, static0, stacked, x0)), setups
+    B, Bp = len(problems), padded(len(problems), dm)
+
+    def pad(a):
+        return jnp.concatenate([a, jnp.repeat(a[-1:], Bp - B, axis=0)]) if Bp > B else a
+
+    stacked_d = place(jax.tree.map(pad, stacked), dm, batched=True)
+    x0_d = place(pad(x0), dm, batched=True)
+
+    def run():
+        out = _solve_stacked(opt, stop, static0, stacked_d, x0_d)
+        return jax.tree.map(lambda v: jnp.asarray(gather(v)[:B]), out)
+
+    return run, setups
 
 
 def default_batch_solver(problem: DesignProblem) -> str:
@@ -92,7 +114,8 @@ def default_batch_solver(problem: DesignProblem) -> str:
     return "dense" if 5.0 * estimated_nodes(problem.geometry) <= 2000 else "klu"
 
 
-def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stderr) -> dict:
+def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stderr,
+              devices=None, shard=None) -> dict:
     """Run `solve_batch(problems)` and write every member's design directory
     `out_dir/<label>/` (`run_design`'s files at the member's final iterate: `design.npz`,
     `orientation.vtu`, `deformed.vtu`, `history.csv`, plots, `summary.json`) and
@@ -101,7 +124,8 @@ def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stder
 
     **Arguments:** `problems`; `out_dir`; `labels` (directory names, default `00`, `01`, …);
     `solver` (`"dense"`, `"klu"`; default `default_batch_solver`); `progress`
-    (a text stream or None).
+    (a text stream or None); `devices`, `shard` as in `solve_batch` (by default the batch is
+    split over all devices when there are several).
 
     Before any computation: the output directory must be writable and every problem must fit
     in memory. No checkpoints: a batch is one compiled program (a single design checkpoints
@@ -118,9 +142,11 @@ def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stder
     t0, c0 = time.perf_counter(), time.process_time()
     say = (lambda m: print(m, file=progress, flush=True)) if progress is not None else (lambda m: None)
     solver = default_batch_solver(problems[0]) if solver is None else solver
-    run, setups = solve_batch(problems, solver)
-    say(f"[batch] {len(problems)} designs, {setups[0].n_nodes} nodes each, solver {solver}: "
-        "one compiled program (no per-iteration progress)")
+    run, setups = solve_batch(problems, solver, devices=devices, shard=shard)
+    n_dev = len(jax.devices() if devices is None else list(devices))
+    n_dev = n_dev if (shard or (shard is None and n_dev > 1)) else 1
+    say(f"[batch] {len(problems)} designs, {setups[0].n_nodes} nodes each, solver {solver}, "
+        f"{n_dev} device(s): one compiled program (no per-iteration progress)")
     sols = jax.block_until_ready(run())
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     say(f"[batch] done in {seconds:.1f} s ({cpu:.1f} s CPU); writing {out}/<label>/")
@@ -142,7 +168,8 @@ def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stder
                      "iterations": int(sol.iterations), "converged": bool(sol.converged),
                      **{k: s[k] for k in ("bend_angle_deg", "centreline_rms_error_mm",
                                           "saddle_amplitude_mm") if k in s}})
-    summary = {"designs": rows, "size": len(problems), "solver": solver, "seconds": seconds,
+    summary = {"designs": rows, "size": len(problems), "solver": solver, "n_devices": n_dev,
+               "seconds": seconds,
                "cpu_seconds": cpu, "seconds_per_design": seconds / len(problems)}
     io.write_json(out / "batch.json", summary, default=float)
     return summary

@@ -16,9 +16,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .. import linalg, materials, mesh as meshlib, shell, tube
+from .._sharding import device_mesh, gather, padded, place  # noqa: F401 (device_mesh re-exported)
 from ..linalg import DenseLU
 from ..sensitivity import NewtonOptions, equilibrium_with_info
 from ._theory import _check_winding, thin_wall_tube
@@ -237,23 +237,6 @@ class SweepResult:
                 "n_processes": self.n_processes, "wall_s": self.wall_s, "problem": self.problem}
 
 
-def device_mesh(devices=None) -> Mesh:
-    """A 1-D `jax.sharding.Mesh` (axis `"batch"`) over `devices` (default `jax.devices()`: all
-    devices of all processes)."""
-    devices = jax.devices() if devices is None else list(devices)
-    if len(devices) == 0:
-        raise ValueError("device_mesh: no devices given")
-    return Mesh(np.asarray(devices), ("batch",))
-
-
-def _gather(x):
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
-
-
 def sweep(problem: TubeSweep, angles_deg, options: NewtonOptions = NewtonOptions(n_steps=1),
           devices=None, shard=True) -> SweepResult:
     """Equilibrium and measures of `problem` at every angle of `angles_deg` `(B,)` (degrees).
@@ -280,17 +263,11 @@ def sweep(problem: TubeSweep, angles_deg, options: NewtonOptions = NewtonOptions
     if shard:
         dm = device_mesh(devices)
         nd = dm.devices.size
-        pad = (-a.size) % nd
-        ap = np.concatenate([a, np.full(pad, a[-1])])
-        batch = NamedSharding(dm, PartitionSpec("batch"))
-        repl = NamedSharding(dm, PartitionSpec())
-        x = jax.make_array_from_callback(ap.shape, batch, lambda idx: ap[idx])
+        ap = np.concatenate([a, np.full(padded(a.size, dm) - a.size, a[-1])])
         arrays, static = eqx.partition(problem, eqx.is_array)
-        arrays = jax.tree.map(
-            lambda v: jax.make_array_from_callback(v.shape, repl, lambda idx, v=np.asarray(v): v[idx]),
-            arrays)
-        out = _batched(x, eqx.combine(arrays, static), options)
-        out = {k: _gather(v)[: a.size] for k, v in out.items()}
+        out = _batched(place(ap, dm, batched=True),
+                       eqx.combine(place(arrays, dm, batched=False), static), options)
+        out = {k: gather(v)[: a.size] for k, v in out.items()}
     else:
         nd = 1
         out = {k: np.asarray(v) for k, v in _batched(jnp.asarray(a), problem, options).items()}
