@@ -385,7 +385,9 @@ def test_pure_objective_and_the_design_loop_in_lax(tmp_path):
     starts = jnp.stack([
         jnp.clip(su.x0 + 0.3 * jnp.asarray(rng.uniform(-1, 1, su.x0.shape)), su.lower, su.upper)
         for _ in range(4)])
-    sols = jax.jit(jax.vmap(solve))(starts)
+    # (`solve_batch`: `jax.vmap` of the same loop over the stacked set-ups, one compiled program
+    # shared with the batch command's test below)
+    sols = design.solve_batch([p] * 4, solver="dense", starts=starts)[0]()
     for i in range(4):
         one = single(starts[i])
         assert int(sols.iterations[i]) == int(one.iterations) == 3
