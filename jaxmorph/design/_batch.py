@@ -88,10 +88,8 @@ def solve_batch(problems, solver="dense", starts=None, devices=None, shard=None)
         raise ValueError(f"solve_batch: starts must have shape {shape}, got {x0.shape}")
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *[_parts(d)[0] for d in designs])
     opt, stop = designs[0].optimiser, designs[0].stopping
-    dm = device_mesh(devices)
-    if shard is None:
-        shard = dm.devices.size > 1
-    if not shard:
+    dm = batch_mesh(devices, shard)
+    if dm is None:
         return (lambda: _solve_stacked(opt, stop, static0, stacked, x0)), setups
     B, Bp = len(problems), padded(len(problems), dm)
 
@@ -106,6 +104,13 @@ def solve_batch(problems, solver="dense", starts=None, devices=None, shard=None)
         return jax.tree.map(lambda v: jnp.asarray(gather(v)[:B]), out)
 
     return run, setups
+
+
+def batch_mesh(devices=None, shard=None):
+    """The device mesh a batch is split over, or None for one device (`shard` False, or None
+    with a single device): the rule of `solve_batch` and `run_batch`."""
+    dm = device_mesh(devices)
+    return dm if (shard or (shard is None and dm.devices.size > 1)) else None
 
 
 def default_batch_solver(problem: DesignProblem) -> str:
@@ -143,8 +148,8 @@ def run_batch(problems, out_dir, *, labels=None, solver=None, progress=sys.stder
     say = (lambda m: print(m, file=progress, flush=True)) if progress is not None else (lambda m: None)
     solver = default_batch_solver(problems[0]) if solver is None else solver
     run, setups = solve_batch(problems, solver, devices=devices, shard=shard)
-    n_dev = len(jax.devices() if devices is None else list(devices))
-    n_dev = n_dev if (shard or (shard is None and n_dev > 1)) else 1
+    dm = batch_mesh(devices, shard)
+    n_dev = 1 if dm is None else dm.devices.size
     say(f"[batch] {len(problems)} designs, {setups[0].n_nodes} nodes each, solver {solver}, "
         f"{n_dev} device(s): one compiled program (no per-iteration progress)")
     sols = jax.block_until_ready(run())

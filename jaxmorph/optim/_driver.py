@@ -86,11 +86,12 @@ def run(opt: AbstractOptimiser, fun: Callable, state: OptState, stop: Stopping,
     Under `vmap` (independent problems) each problem stops on its own: the loop runs while any
     is unfinished and finished ones keep their state.
     """
-    if steps is None:
-        return jax.lax.while_loop(lambda s: ~stop.done(s), lambda s: opt.update(fun, s), state)
-    end = state.iteration + jnp.asarray(steps, jnp.int32)
-    return jax.lax.while_loop(lambda s: ~stop.done(s) & (s.iteration < end),
-                              lambda s: opt.update(fun, s), state)
+    end = None if steps is None else state.iteration + jnp.asarray(steps, jnp.int32)
+
+    def cond(s):
+        return ~stop.done(s) if end is None else ~stop.done(s) & (s.iteration < end)
+
+    return jax.lax.while_loop(cond, lambda s: opt.update(fun, s), state)
 
 
 def solve(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
