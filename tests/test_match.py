@@ -63,6 +63,11 @@ def test_a_tube_matches_itself_and_a_moved_copy_is_off_by_the_motion(tubes):
     s = far.summary(24.0)
     assert s["reached"] is False and s["rms_over_length"] == pytest.approx(far.rms_mm / 24.0)
     assert not mt.past_pressure_maximum and s["past_pressure_maximum"] is False
+    # a path followed past its bend maximum (30°, then 25°): not reached, the closest state
+    # is the peak, not the last
+    over = match_design(Xf, np.concatenate([path, path[1:2]]), [0.0, 10.0, 30.0, 25.0],
+                        [1.0, 2.0, 3.0, 2.8], [1.0] * 4, X, design_x, m.triangles, 45.0)
+    assert not over.reached and over.load_kPa == 3.0 and over.bend_deg == 30.0
     # a path through a pressure maximum (3 kPa, then 2.5 kPa): the 20° state at 2.75 kPa comes
     # after a higher pressure, so pressure control cannot reach it
     past = match_design(Xf, path, bends, [1.0, 3.0, 2.5], [1.0, 1.1, 1.3], X, design_x,
@@ -141,3 +146,26 @@ def test_refine_refuses_a_matched_load_near_the_pressure_maximum(tubes, monkeypa
     load = refine.verification_load(m, np.zeros(m.n_elements, int), meta)
     assert load["source"] == "matched" and load["pressure_kPa"] == 7.28
     assert load["matched"]["path_stiffness_ratio"] == 0.5
+
+
+def test_bend_peak_says_where_the_path_passed_its_largest_bend(tubes):
+    from types import SimpleNamespace
+
+    from jaxmorph.verify._pipeline import BEND_DROP_DEG, bend_peak
+
+    m, _ = tubes
+    X, T = np.asarray(m.points), np.asarray(m.triangles)
+    bulge = X.copy()
+    bulge[7] *= [1.5, 1.5, 1.0]  # past the peak one node bulges out, the rest moves rigidly
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    states = [SimpleNamespace(x=X * s) for s in (1.0, 1.1)] + [SimpleNamespace(x=bulge @ R.T * 1.1)]
+    ps, vol = np.array([1e-3, 2e-3, 1.5e-3]), np.array([1.0, 1.2, 1.25])
+    peak = bend_peak(X, T, states, [0.0, 30.0, 30.0 - BEND_DROP_DEG], ps, vol)
+    assert peak["passed"] and peak["bend_deg"] == 30.0 and peak["pressure_kPa"] == 2.0
+    assert peak["volume_ratio"] == 1.2
+    around = [X[t].mean(0).round(3).tolist() for t in T if 7 in t]
+    assert peak["localised_at_mm"] in around  # an element of the bulging node
+    assert peak["area_growth_max"] > 0.1 and abs(peak["area_growth_median"]) < 1e-12
+    # still bending at the end: not passed, no localisation reported
+    up = bend_peak(X, T, states, [0.0, 10.0, 30.0], ps, vol)
+    assert not up["passed"] and up["bend_deg"] == 30.0 and "localised_at_mm" not in up

@@ -114,6 +114,36 @@ def test_sphere_volume_control_through_limit_point(sphere):
     assert abs(lam[k] - 7 ** (1 / 6)) < 0.03
 
 
+def test_sphere_arc_length_through_limit_point(sphere):
+    """Arc length (`inflate_arclength`) from the volume-controlled λ = 1.1 state, in the
+    direction it came from, passes the balloon's limit point on the same curve: every state
+    within 0.5 % of P̂ = 2(λ⁻¹ − λ⁻⁷) (the volume-control test's tolerance), the pressure rising
+    then falling, and successive states at least the step apart (the normal-plane constraint
+    `n·Δ = Δs`)."""
+    m, model, params = sphere
+    start = verify.inflate_volume(model, params, np.array([1.05, 1.1]) ** 3)
+    dx = np.asarray(start.states[1].x - start.states[0].x)
+    direction = np.concatenate([dx, np.zeros((len(dx), 2))], 1).reshape(-1)
+    step = 0.4 * float(np.linalg.norm(dx))  # equal steps, λ + 0.02 each near the start
+    path = verify.inflate_arclength(model, params, start.states[1], start.pressures[1],
+                                    direction, step, max_steps=60, max_increment=1.0,
+                                    until=lambda st: _sphere_stretch(st.x) >= 1.6)
+    lam = np.array([_sphere_stretch(s.x) for s in path.states])
+    P = np.array(path.pressures) * R / (MU * H)
+    assert lam[-1] >= 1.6 and np.all(np.diff(lam) > 0)
+    np.testing.assert_allclose(P, verify.membrane_sphere(lam), rtol=5e-3)
+    k = int(np.argmax(P))
+    assert 0 < k < len(P) - 1 and abs(P[k] / 1.23946 - 1) < 5e-3
+    xs = [np.asarray(start.states[1].x)] + [np.asarray(s.x) for s in path.states]
+    gaps = [np.linalg.norm(b - a) for a, b in zip(xs, xs[1:])]
+    assert min(gaps) >= step * (1 - 1e-6)
+    with pytest.raises(ValueError, match="positive arc length"):
+        verify.inflate_arclength(model, params, start.states[1], start.pressures[1], direction, 0.0)
+    with pytest.raises(ValueError, match="non-zero"):
+        verify.inflate_arclength(model, params, start.states[1], start.pressures[1],
+                                 0.0 * direction, step)
+
+
 def test_sphere_pressure_control(sphere):
     """Pressure control to P̂(1.1) = 0.791866 reaches λ = 1.1 (0.5 %)."""
     m, model, params = sphere

@@ -165,7 +165,8 @@ def headline(config, summary) -> dict:
     `target_bend_deg` (a C-shape's target), `design_bend_deg`, `design_rms_mm` (centreline to
     target), `print_bend_deg`, `print_match_load` (kPa, the print's load of equal bend),
     `print_match_reached`, `print_rms_mm` / `print_max_mm` (print vs design surfaces there),
-    `tube_length_mm`, `wall_s`."""
+    `print_peak_bend_deg` (the largest bend on the print's path) and `print_limit_passed` (the
+    path was followed past it: the print does not bend further), `tube_length_mm`, `wall_s`."""
     o, g = config.problem.objective, config.problem.geometry
     d, m = summary.get("design", {}), summary.get("matched") or {}
     arc = o["kind"] == "centreline" and o["curve"] == "arc" and not o["curve_file"]
@@ -176,6 +177,8 @@ def headline(config, summary) -> dict:
             "print_bend_deg": m.get("bend_deg"), "print_match_load": m.get("load_kPa"),
             "print_match_reached": m.get("reached"), "print_rms_mm": m.get("rms_mm"),
             "print_max_mm": m.get("max_mm"),
+            "print_peak_bend_deg": (summary.get("bend_peak") or {}).get("bend_deg"),
+            "print_limit_passed": (summary.get("bend_peak") or {}).get("passed"),
             "tube_length_mm": float(g["length"]) if g["kind"] == "tube" else None,
             "wall_s": summary.get("seconds")}
 
@@ -215,6 +218,7 @@ def collect_summary(out, config, hashes, skipped, seconds) -> dict:
                             "stiff_area_fraction", "nodes", "triangles")),
         **({"matched": {k: v for k, v in vs["matched"].items() if k != "design_curve"}}
            if vs.get("matched") else {}),
+        **({"bend_peak": vs["bend_peak"]} if vs.get("bend_peak") else {}),
         **extra,
         "config": config.to_dict(),
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",

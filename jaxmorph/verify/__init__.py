@@ -7,7 +7,8 @@ the orientation design's.
 - `NeoHookeanShell`: the S7 law in the MITC3 shell, plane stress by a local (differentiable)
   solve of the thickness stretch; `two_phase(phase)` per element; `modulus_ratio_materials`.
 - `inflate_volume`: volume-controlled inflation (bordered Newton, pressure as multiplier),
-  passing pressure maxima; `cavity_volume`.
+  passing pressure maxima; `inflate_arclength`: arc-length control (Riks), through pressure
+  maxima and folds of the volume; `cavity_volume`.
 - `bend_angle`, `section_normal`: the S8 bend angle from a deformed state and the tip ring
   (re-exported from `jaxmorph.tube`, the one definition every stage uses).
 - `sphere_octant`, `tube_octant`, `octant_model`: symmetry-reduced analytic test problems;
@@ -19,7 +20,7 @@ the orientation design's.
 """
 
 from ._analytic import closed_tube_axial_stretch, membrane_sphere, membrane_tube
-from ._control import VolumePath, cavity_volume, inflate_volume
+from ._control import VolumePath, cavity_volume, inflate_arclength, inflate_volume
 from ..tube import bend_angle, section_normal  # the one definition (jaxmorph.tube)
 from ._geometry import octant_model, sphere_octant, tube_octant
 from ._match import Match
@@ -29,7 +30,7 @@ from ._pipeline import (InflationStopped, default_pressure_kpa, design_shapes, i
 from ._material import NeoHookeanShell, modulus_ratio_materials, two_phase
 
 __all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "VolumePath",
-           "cavity_volume", "inflate_volume", "bend_angle", "section_normal", "sphere_octant",
+           "cavity_volume", "inflate_volume", "inflate_arclength", "bend_angle", "section_normal", "sphere_octant",
            "tube_octant", "octant_model", "membrane_sphere", "membrane_tube",
            "closed_tube_axial_stretch", "read_pattern", "refine_pattern", "inflate_pattern",
            "default_pressure_kpa", "design_shapes", "verify_pattern", "Match", "matched_load",

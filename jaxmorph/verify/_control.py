@@ -12,6 +12,19 @@ solved with one factorisation of `K` and two solves (`K u₁ = −R`, `K u₂ = 
 `δp = (−(V − V_t) − g·u₁)/(g·u₂)`, `δ = u₁ + δp u₂`), which stays well posed at and past the
 pressure maximum where `K` alone turns singular/indefinite along the inflation mode.
 
+Volume control fails where the volume itself turns back along the path (a fold in `V`: the
+bordered matrix above turns singular; measured on the quick C print at V/V₀ = 1.872, where a
+mode localised over a fifth of the tube crosses zero). `inflate_arclength` follows the path
+through such folds (and through pressure maxima) by its arc length instead (Riks, normal
+plane, displacement norm): with `n` the unit direction of the last converged increment and `Δs`
+the step length,
+
+    [ K   −g ] [δ ]     [ R            ]
+    [ nᵀ   0 ] [δp] = − [ n·Δ − Δs     ]
+
+solved the same way (`δp = (−c − n·u₁)/(n·u₂)`, `c = n·Δ − Δs`): well posed at folds of `p`
+and of `V` alike, since `n·u₂ ≠ 0` there.
+
 The volume is `Σ x0·(x1×x2)/6` over the triangles, the same expression the shell uses for its
 `−pV` potential: exact for a closed mesh, and for a symmetry-reduced model (sphere octant, tube
 octant) exact as long as every symmetry plane passes through the origin (the missing faces then
@@ -92,6 +105,62 @@ class VolumeProblem(newton.AbstractProblem):
         return shell.update_state(base[0], u[0]), base[1] + u[1]
 
 
+class ArcLengthProblem(newton.AbstractProblem):
+    """Arc-length control (Riks, normal plane, displacement norm) as a `newton.AbstractProblem`:
+    path parameter the arc length `s` (mm, the norm of the free displacement/rotation
+    increments), base `(ShellState, p, s, n)` with `n` `(5N,)` the unit direction of the last
+    converged increment, iterate `(Δ (5N,), δp)`. The first iterate is zero: the first Newton
+    step is then the tangent predictor of length `Δs` along `n`'s side of the path.
+
+    **Fields:** `model`, `params`, `solver`, `h` (`shell` floor weights), `stol` (the
+    constraint `|n·Δ − Δs| ≤ stol · Δs` must hold at convergence), `prepared`.
+    """
+
+    model: shell.ShellModel
+    params: shell.ShellParams
+    solver: linalg.AbstractLinearSolver
+    h: jax.Array
+    stol: jax.Array
+    prepared: object = None
+
+    def initial(self, base, t, guess):
+        return jnp.zeros(self.model.n_dofs), jnp.asarray(0.0)
+
+    def linearise(self, base, t, u):
+        state, p0, s0, n = base
+        delta, dp_k = u
+        p = p0 + dp_k
+        problem = shell.ShellProblem(self.model, _with_pressure(self.params, p), self.solver,
+                                     self.h, self.prepared)
+        Rf, Kc, K = problem.constrained(state, jnp.asarray(1.0), delta)
+        model = self.model
+        N = model.n_nodes
+        x = state.x + delta.reshape(N, 5)[:, :3]
+        gx = jax.grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(x)
+        g = jnp.concatenate([gx, jnp.zeros((N, 2), gx.dtype)], 1).reshape(-1)
+        gf = jnp.where(model.fixed, 0.0, g)
+        fact = self.solver.factor(Kc)
+        u1 = self.solver.solve(fact, -Rf)
+        u2 = self.solver.solve(fact, gf)
+        ds = t - s0
+        c = n @ delta - ds
+        dp = (-c - n @ u1) / (n @ u2)
+        step = u1 + dp * u2
+        return newton.Linearisation(
+            step=(step, dp), residual=jnp.linalg.norm(Rf), energy=jnp.dot(step, Rf),
+            floor=round_off_floor(model, K, self.h), scale=jnp.abs(p) * jnp.linalg.norm(gf),
+            satisfied=jnp.abs(c) <= self.stol * jnp.abs(ds))
+
+    def advance(self, base, u):
+        state, p0, s0, _ = base
+        delta, dp = u
+        _, _, _, n = base
+        # s advances by the constrained length n·Δ (= Δs to `stol`), so that the path
+        # follower's parameter and the base's agree; the new direction is the secant Δ/|Δ|.
+        return (shell.update_state(state, delta), p0 + dp, s0 + n @ delta,
+                delta / jnp.maximum(jnp.linalg.norm(delta), 1e-300))
+
+
 @eqx.filter_jit
 def _volume_of(model, state):
     return cavity_volume(model.mesh.triangles, state.x)
@@ -99,9 +168,10 @@ def _volume_of(model, state):
 
 @dataclasses.dataclass
 class VolumePath:
-    """Result of `inflate_volume`: per converged step the `volumes` (mm³), `pressures` (MPa) and
-    `states` (`shell.ShellState`), `iterations`, total `time` (s), and the reference volume
-    `volume0` of the undeformed cavity."""
+    """Result of `inflate_volume` / `inflate_arclength`: per converged step the `volumes` (mm³),
+    `pressures` (MPa) and `states` (`shell.ShellState`), `iterations`, total `time` (s), the
+    reference volume `volume0` of the undeformed cavity, and `message` (why a path run with
+    `throw=False` ended early; empty when it did not)."""
 
     volumes: list
     pressures: list
@@ -109,6 +179,7 @@ class VolumePath:
     iterations: list
     volume0: float
     time: float
+    message: str = ""
 
 
 def inflate_volume(model: shell.ShellModel, params: shell.ShellParams, volume_ratios, *,
@@ -167,5 +238,81 @@ def inflate_volume(model: shell.ShellModel, params: shell.ShellParams, volume_ra
     base = (state, jnp.asarray(float(pressure), jnp.float64))
     newton.solve_host(path, problem, base, float(_volume_of(model, state)) / V0, targets,
                       callback=callback, error=shell.ConvergenceError)
+    out.time = time.perf_counter() - t0
+    return out
+
+
+def inflate_arclength(model: shell.ShellModel, params: shell.ShellParams, state, pressure,
+                      direction, step, *, max_steps=200, max_increment=4.0, until=None,
+                      solver=None, rtol=1e-9,
+                      stol=1e-9, max_iter=25, max_cutbacks=6, progress=None, throw=True
+                      ) -> VolumePath:
+    """Follow the inflation path by its arc length from a converged `state` at `pressure` (MPa)
+    (`newton.solve_host` on `ArcLengthProblem`): through pressure maxima and through folds of
+    the cavity volume, where `inflate_volume` cannot go on.
+
+    **Arguments:**
+    - `model` (`closed=True`), `params` (`params.pressure` ignored), `state`, `pressure`.
+    - `direction`: `(5N,)` the side of the path to follow, e.g. the last increment of the
+      path that led to `state` (normalised here; free DOFs only).
+    - `step`: the first arc-length increment (mm, the norm of the nodal increments); later
+      ones grow ×1.5 after easy steps (≤ 4 iterations, up to `max_increment` × `step`; 1:
+      equal steps) and are halved on failure (`max_cutbacks` times in a row before
+      `shell.ConvergenceError`).
+    - `max_steps`: converged increments at most; `until`: optional `ShellState -> bool`, stop
+      after the first state where it is true (e.g. the bend angle reached).
+    - `rtol`: converged when `‖R‖ ≤ rtol · p ‖g‖` (or within the round-off floor) and the
+      arc-length constraint holds to `stol`.
+    - `progress`: optional `(step, V/V₀, p, iterations)` after each converged increment;
+      returning `True` stops the path there.
+    - `throw`: raise `shell.ConvergenceError` when an increment fails `max_cutbacks` times;
+      `False`: return the converged part, the reason in `VolumePath.message`.
+
+    **Returns:** `VolumePath` (volumes, pressures, states, iterations of the converged
+    increments, not including the start).
+    """
+    if not model.closed:
+        raise ValueError("inflate_arclength needs a model built with closed=True (pressure as −pV)")
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive arc length (mm), got {step}")
+    n = jnp.where(model.fixed, 0.0, jnp.asarray(direction, jnp.float64).reshape(-1))
+    norm = float(jnp.linalg.norm(n))
+    if not (np.isfinite(norm) and norm > 0):
+        raise ValueError("direction must be a finite, non-zero (5N,) increment on the free DOFs")
+    solver = shell.as_solver(solver, model)
+    t0 = time.perf_counter()
+    V0 = float(_volume_of(model, model.initial_state(params)))
+    shell_problem = shell.ShellProblem.of(model, params, solver)
+    problem = ArcLengthProblem(model, params, solver, shell_problem.h,
+                               jnp.asarray(stol, jnp.float64), shell_problem.prepared)
+    n_steps = int(max_steps)
+    path = newton.PathFollower(
+        newton.Newton(rtol=rtol, atol=0.0, etol=float("inf"), stall_rtol=0.0,
+                      stall_etol=float("inf"), max_iter=max_iter),
+        n_steps=n_steps, max_cutbacks=max_cutbacks, predictor="none", adaptive=True,
+        max_increment=max_increment,
+        max_steps=4 * n_steps + 4 * int(max_cutbacks))
+    out = VolumePath([], [], [], [], V0, 0.0)
+
+    def callback(rec, base):
+        if not rec.converged:
+            return None
+        st, p, _, _ = base
+        out.volumes.append(float(_volume_of(model, st)))
+        out.pressures.append(float(p))
+        out.states.append(st)
+        out.iterations.append(rec.iterations)
+        stop = None
+        if progress is not None:
+            stop = progress(len(out.volumes), out.volumes[-1] / V0, float(p), rec.iterations)
+        if len(out.states) >= n_steps or (until is not None and until(st)):
+            stop = True
+        return stop
+
+    base = (state, jnp.asarray(float(pressure), jnp.float64), jnp.asarray(0.0), n / norm)
+    sol = newton.solve_host(path, problem, base, 0.0,
+                            [float(step) * float(path.max_increment) * (n_steps + 1)],
+                            callback=callback, error=shell.ConvergenceError, throw=throw)
+    out.message = "" if sol.result == newton.RESULTS.stopped else sol.message  # stops asked for
     out.time = time.perf_counter() - t0
     return out

@@ -75,7 +75,8 @@ def bracket(bends, target):
 @dataclasses.dataclass
 class Match:
     """The print at the design's bend angle. `reached` (False: the print's path never bends
-    as far; the other fields then describe its closest state, the last); `load_kPa` and
+    as far; the other fields then describe its closest state, the one of largest bend — past
+    a limit point the bend can fall again); `load_kPa` and
     `volume_ratio` there (interpolated); `bend_deg` (the print's, = `design_bend_deg` when
     reached); `rms_mm`, `max_mm` the pointwise distance between the two surfaces; `x` `(P, 3)`
     the print's matched shape; `distance` `(P,)` per print node; `design_x` `(P, 3)` the
@@ -129,8 +130,8 @@ def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, desig
     dx = carried(design_x, design_triangles, tri, w)
     hit = bracket(bends, float(design_bend_deg))
     lerp = lambda v, k, t: (1 - t) * v[k] + t * v[min(k + 1, len(v) - 1)]  # noqa: E731
-    if hit is None:
-        k, t = len(xs) - 1, 0.0
+    if hit is None:  # never bent that far: the closest state, the largest bend on the path
+        k, t = int(np.argmax(np.asarray(bends, float))), 0.0
     else:
         k, t = hit
     x = lerp(xs, k, t)

@@ -164,7 +164,11 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
                 if progress is not None:
                     progress(f"volume control stopped at V/V0 = {vr:.4f} (kept the path to "
                              f"{t_part if t_part is not None else vr - dv:.4f}): "
-                             f"{str(e).splitlines()[0]}")
+                             f"{str(e).splitlines()[0]}; following the path by arc length")
+                # the volume turns back here (a fold in V) or the path is too curved: go on by
+                # arc length from the last converged state, in the direction it came from
+                _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, V0,
+                                  max_volume_ratio, progress)
                 break
             state = path.states[-1]
             ps.append(path.pressures[-1])
@@ -178,6 +182,50 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
         raise ValueError(f"control must be 'pressure' or 'volume', got {control!r}")
     bend = [float(tube.bend_angle(s.x, X, tip)) for s in states]
     return np.asarray(ps), states, np.asarray(bend), model, params
+
+
+# Past a limit point the print's bend angle can fall again (a soft patch bulging while the
+# rest of the tube unloads): the arc-length path stops once it lies this far (deg) below the
+# largest bend so far — beyond that maximum the print does not bend further on its path.
+BEND_DROP_DEG = 1.0
+
+
+def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, V0,
+                      max_volume_ratio, progress, max_steps=60):
+    """Continue the path of `states` / `ps` (lists, appended to) by arc length
+    (`inflate_arclength`) until the print bends `until_bend_deg` (or, without one, the pressure
+    returns to `pmax`), its bend angle falls `BEND_DROP_DEG` below the largest so far, the volume
+    reaches `max_volume_ratio · V₀`, `max_steps` increments or a failed increment."""
+    from ._control import cavity_volume, inflate_arclength
+
+    if len(states) < 2:
+        return
+    dx = np.asarray(states[-1].x) - np.asarray(states[-2].x)
+    direction = np.concatenate([dx, np.zeros((len(dx), 2))], 1).reshape(-1)
+    step = float(np.linalg.norm(dx))
+    if not step > 0:
+        return
+    peak = [max(bent(s) for s in states)]
+
+    def until(st):
+        b = bent(st)
+        peak[0] = max(peak[0], b)
+        v = float(cavity_volume(model.mesh.triangles, st.x)) / V0
+        if until_bend_deg is not None and b >= until_bend_deg:
+            return True
+        return b < peak[0] - BEND_DROP_DEG or v >= max_volume_ratio
+
+    def report(k, v, p, its):
+        if progress is not None:
+            progress(f"arc length {k}: V/V0 = {v:.4f}  p = {1e3 * p:.3f} kPa  ({its} iterations)")
+        return until_bend_deg is None and k > 1 and p >= pmax
+
+    path = inflate_arclength(model, params, states[-1], ps[-1], direction, step,
+                             max_steps=max_steps, until=until, progress=report, throw=False)
+    if path.message and progress is not None:
+        progress(f"arc length stopped: {path.message}")
+    states.extend(path.states)
+    ps.extend(float(p) for p in path.pressures)
 
 
 def design_shapes(mesh, fibre, pressures, thickness=1.0, progress=None):
@@ -396,6 +444,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                "stiff_area_fraction": float(_area_fraction(mesh, phase)),
                "final_pressure_kPa": float(1e3 * ps[-1]), "final_bend_angle_deg": float(bend[-1]),
                "final_volume_ratio": float(vol[-1]), "max_pressure_kPa": float(1e3 * ps.max())}
+    summary["bend_peak"] = bend_peak(X, mesh.triangles, states, bend, ps, vol)
     if compare_design:
         # Up to the pattern's pressure maximum (the design's path is monotonic in pressure).
         pd, dstates, dbend = design_shapes(mesh, fibre, ps[:int(np.argmax(ps)) + 1],
@@ -434,6 +483,37 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         raise ValueError(f"{stopped}; the converged path up to {1e3 * ps[-1]:.4g} kPa "
                          f"({len(states)} states) is written in {out}") from None
     return summary
+
+
+def bend_peak(X, triangles, states, bend, ps, vol) -> dict:
+    """The largest bend angle on the print's path and whether the path went past it.
+
+    **Returns** `{"bend_deg", "pressure_kPa", "volume_ratio"}` at the state of largest bend,
+    `"passed"` (the path goes on beyond it and bends at least `BEND_DROP_DEG / 2` less at its
+    end: a limit of the print, not of the path followed) and, when passed, where the surface
+    grows most past it (element areas of the last state over the peak state's: a rigid
+    unbending changes none, a bulging patch grows) — `"localised_at_mm"` (the reference
+    centroid of the element that grows most), `"area_growth_max"` and `"area_growth_median"`
+    (area ratio − 1: a maximum far above the median is a local mode, e.g. a soft patch bulging).
+    """
+    b = np.asarray(bend, float)
+    k = int(np.argmax(b))
+    out = {"bend_deg": float(b[k]), "pressure_kPa": float(1e3 * ps[k]),
+           "volume_ratio": float(vol[k]),
+           "passed": bool(k < len(b) - 1 and b[-1] < b[k] - 0.5 * BEND_DROP_DEG)}
+    if out["passed"]:
+        T = np.asarray(triangles)
+
+        def areas(x):
+            e = np.asarray(x, float)[T]
+            return 0.5 * np.linalg.norm(np.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0]), axis=1)
+
+        growth = areas(states[-1].x) / areas(states[k].x) - 1.0
+        j = int(np.argmax(growth))
+        out.update({"localised_at_mm": np.asarray(X)[T[j]].mean(0).round(3).tolist(),
+                    "area_growth_max": float(growth[j]),
+                    "area_growth_median": float(np.median(growth))})
+    return out
 
 
 def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir):
