@@ -30,7 +30,7 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxmorph run c-shape --quick -o $(OUT)
 
 # Two workers, one test file per worker (files share compiled functions through module fixtures),
-# the heaviest files first (tests/conftest.py, HEAVY_FILES) instead of the most tests first; in
+# the heaviest files first (tests/conftest.py, FILE_SECONDS) instead of the most tests first; in
 # two parts with fresh workers each (`--part`, tests/conftest.py: compiled code maps accumulate
 # in a worker up to the kernel's vm.max_map_count).
 # JAXMORPH_TEST_CACHE: the workers share compiled programs through JAX's persistent cache

@@ -71,27 +71,48 @@ def composite():
     return materials.rule_of_mixtures()
 
 
-# The heaviest files first, longest first (seconds per file summed over its tests in a full
-# run, 2026-12-17: sensitivity 186, refine 179, design 132, mitc3plus 114, run 101,
-# mitc3plus_validation 93, element 86, shell_validation 83, verify 75, bad_input 72, notebooks
-# 68, sweep 54, shell 54, newton 49, turing_model 48, turing_pattern 46). `make test` runs
-# `--dist loadfile --no-loadscope-reorder`, so the two workers take whole files in this order,
-# each the next one when it is free (longest processing time first: the files that start last
-# are short ones, and the workers end together). xdist's default order (most tests first) put
-# e.g. the 39 quick tests of test_bad_input before the 7 of test_refine. Files not named keep
-# their collection order, after these.
-HEAVY_FILES = ["test_sensitivity.py", "test_refine.py", "test_design.py", "test_mitc3plus.py",
-               "test_run.py", "test_mitc3plus_validation.py", "test_element.py",
-               "test_shell_validation.py", "test_verify.py", "test_bad_input.py",
-               "test_notebooks.py", "test_sweep.py", "test_shell.py", "test_newton.py",
-               "test_turing_model.py", "test_turing_pattern.py"]
+# Seconds per file (its tests' durations summed, a full `make test` on the idle 2-core box,
+# 2026-12-20, session 11). `make test` runs `--dist loadfile --no-loadscope-reorder`, so the two
+# workers take whole files in the order below (longest first: the files that start last are
+# short, and the workers end together; xdist's default order, most tests first, put e.g. the
+# 39 quick tests of test_bad_input before the 7 of test_refine), and `--part K/N` deals the
+# files into N parts of nearly equal total time (longest processing time first, each file to
+# the part with the least so far; dealing them out in turn left part 1 with 880 s of the
+# suite's 1 480). Files not named weigh `UNKNOWN_SECONDS`, after these.
+FILE_SECONDS = {
+    "test_design.py": 263, "test_sensitivity.py": 151, "test_element.py": 100,
+    "test_refine.py": 84, "test_mitc3plus.py": 74, "test_mitc3plus_validation.py": 63,
+    "test_bad_input.py": 61, "test_notebooks.py": 55, "test_verify.py": 52, "test_run.py": 50,
+    "test_shell_validation.py": 49, "test_shell.py": 48, "test_turing_model.py": 47,
+    "test_sweep.py": 43, "test_turing_pattern.py": 42, "test_optim_driver.py": 37,
+    "test_newton.py": 32, "test_mma.py": 23, "test_match.py": 23, "test_turing_cli.py": 18,
+    "test_turing_diffrax.py": 14, "test_compile.py": 14, "test_verify_cli.py": 13,
+    "test_newton_check.py": 13, "test_shape_objectives.py": 11, "test_gcmma.py": 11,
+    "test_mesh.py": 9, "test_checkpoint.py": 9, "test_materials.py": 8, "test_linalg.py": 7,
+    "test_orientation.py": 6, "test_export.py": 6, "test_io.py": 5, "test_tube.py": 4}
+UNKNOWN_SECONDS = 5
+
+
+def _seconds(name):
+    return FILE_SECONDS.get(name, UNKNOWN_SECONDS)
+
+
+def balanced_parts(files, n):
+    """`files` (names) dealt into `n` lists of nearly equal `_seconds` (longest processing
+    time first); each list longest first."""
+    parts, totals = [[] for _ in range(n)], [0.0] * n
+    for f in sorted(files, key=lambda f: -_seconds(f)):
+        k = totals.index(min(totals))
+        parts[k].append(f)
+        totals[k] += _seconds(f)
+    return parts
 
 
 def pytest_addoption(parser):
     parser.addoption(
         "--part", default=None, metavar="K/N",
-        help="run only part K of N (1-based) of the test files: the files in the order below, "
-             "dealt out in turn. `make test` runs the suite as two parts in two pytest runs: "
+        help="run only part K of N (1-based) of the test files, dealt into N parts of nearly "
+             "equal time (FILE_SECONDS). `make test` runs the suite as two parts in two pytest runs: "
              "each XLA compilation maps its code into the worker process, and one worker "
              "running half the files reached the kernel's vm.max_map_count (65530) — 'LLVM "
              "compilation error: Cannot allocate memory' — so every part starts fresh workers.")
@@ -111,13 +132,13 @@ def _part(config):
 
 
 def pytest_collection_modifyitems(session, config, items):
-    rank = {name: i for i, name in enumerate(HEAVY_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order in a file kept
+    # stable sort: the order within a file is kept
+    items.sort(key=lambda item: -_seconds(item.path.name))
     part = _part(config)
     if part is not None:
         k, n = part
-        files = list(dict.fromkeys(item.path.name for item in items))  # in run order
-        mine = set(files[k - 1::n])
+        files = list(dict.fromkeys(item.path.name for item in items))
+        mine = set(balanced_parts(files, n)[k - 1])
         keep = [item for item in items if item.path.name in mine]
         config.hook.pytest_deselected(items=[item for item in items if item.path.name not in mine])
         items[:] = keep

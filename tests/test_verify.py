@@ -118,8 +118,8 @@ def test_sphere_arc_length_through_limit_point(sphere):
     """Arc length (`inflate_arclength`) from the volume-controlled λ = 1.1 state, in the
     direction it came from, passes the balloon's limit point on the same curve: every state
     within 0.5 % of P̂ = 2(λ⁻¹ − λ⁻⁷) (the volume-control test's tolerance), the pressure rising
-    then falling, and successive states at least the step apart (the normal-plane constraint
-    `n·Δ = Δs`)."""
+    then falling, and each state one step further along the normal-plane constraint
+    `n·Δ = Δs`."""
     m, model, params = sphere
     start = verify.inflate_volume(model, params, np.array([1.05, 1.1]) ** 3)
     dx = np.asarray(start.states[1].x - start.states[0].x)
@@ -134,9 +134,8 @@ def test_sphere_arc_length_through_limit_point(sphere):
     np.testing.assert_allclose(P, verify.membrane_sphere(lam), rtol=5e-3)
     k = int(np.argmax(P))
     assert 0 < k < len(P) - 1 and abs(P[k] / 1.23946 - 1) < 5e-3
-    xs = [np.asarray(start.states[1].x)] + [np.asarray(s.x) for s in path.states]
-    gaps = [np.linalg.norm(b - a) for a, b in zip(xs, xs[1:])]
-    assert min(gaps) >= step * (1 - 1e-6)
+    # equal steps: each converged state one `step` further along the constraint n·Δ = Δs
+    np.testing.assert_allclose(np.diff([0.0] + path.arc_lengths), step, rtol=1e-8)
     with pytest.raises(ValueError, match="positive arc length"):
         verify.inflate_arclength(model, params, start.states[1], start.pressures[1], direction, 0.0)
     with pytest.raises(ValueError, match="non-zero"):

@@ -162,6 +162,22 @@ class ArcLengthProblem(newton.AbstractProblem):
 
 
 @eqx.filter_jit
+def _tangent(problem: ArcLengthProblem, state, pressure, hint):
+    """The path's tangent at a converged `state`: `K⁻¹ g` (the nodal rates per unit pressure,
+    free DOFs), normalised and turned to the side of `hint`."""
+    base = (state, pressure, jnp.asarray(0.0), hint)
+    model = problem.model
+    shell_problem = shell.ShellProblem(model, _with_pressure(problem.params, pressure),
+                                       problem.solver, problem.h, problem.prepared)
+    _, Kc, _ = shell_problem.constrained(state, jnp.asarray(1.0), jnp.zeros(model.n_dofs))
+    gx = jax.grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(base[0].x)
+    g = jnp.concatenate([gx, jnp.zeros((model.n_nodes, 2), gx.dtype)], 1).reshape(-1)
+    u2 = problem.solver.solve(problem.solver.factor(Kc), jnp.where(model.fixed, 0.0, g))
+    t = u2 / jnp.linalg.norm(u2)
+    return jnp.where(hint @ t < 0, -t, t)
+
+
+@eqx.filter_jit
 def _volume_of(model, state):
     return cavity_volume(model.mesh.triangles, state.x)
 
@@ -170,8 +186,9 @@ def _volume_of(model, state):
 class VolumePath:
     """Result of `inflate_volume` / `inflate_arclength`: per converged step the `volumes` (mm³),
     `pressures` (MPa) and `states` (`shell.ShellState`), `iterations`, total `time` (s), the
-    reference volume `volume0` of the undeformed cavity, and `message` (why a path run with
-    `throw=False` ended early; empty when it did not)."""
+    reference volume `volume0` of the undeformed cavity, `message` (why a path run with
+    `throw=False` ended early; empty when it did not) and, for `inflate_arclength`, the
+    `arc_lengths` (mm) of the converged states from the start."""
 
     volumes: list
     pressures: list
@@ -180,6 +197,7 @@ class VolumePath:
     volume0: float
     time: float
     message: str = ""
+    arc_lengths: list = dataclasses.field(default_factory=list)
 
 
 def inflate_volume(model: shell.ShellModel, params: shell.ShellParams, volume_ratios, *,
@@ -254,7 +272,9 @@ def inflate_arclength(model: shell.ShellModel, params: shell.ShellParams, state,
     **Arguments:**
     - `model` (`closed=True`), `params` (`params.pressure` ignored), `state`, `pressure`.
     - `direction`: `(5N,)` the side of the path to follow, e.g. the last increment of the
-      path that led to `state` (normalised here; free DOFs only).
+      path that led to `state`: the first step goes along the path's tangent at `state`
+      (`K⁻¹ g`, the nodal rates per unit pressure) turned to this side; later ones along the
+      last converged increment.
     - `step`: the first arc-length increment (mm, the norm of the nodal increments); later
       ones grow ×1.5 after easy steps (≤ 4 iterations, up to `max_increment` × `step`; 1:
       equal steps) and are halved on failure (`max_cutbacks` times in a row before
@@ -286,18 +306,24 @@ def inflate_arclength(model: shell.ShellModel, params: shell.ShellParams, state,
     problem = ArcLengthProblem(model, params, solver, shell_problem.h,
                                jnp.asarray(stol, jnp.float64), shell_problem.prepared)
     n_steps = int(max_steps)
+    if not max_increment >= 1.0:
+        raise ValueError(f"max_increment must be ≥ 1, got {max_increment}")
+    # the path follower's nominal increment is (t_end − t0) / its n_steps: make it `step`, with
+    # t_end beyond what `max_steps` increments of the largest size can reach (the callback
+    # stops the path after `max_steps` converged increments)
+    reach = int(np.ceil(max_increment)) * n_steps
     path = newton.PathFollower(
         newton.Newton(rtol=rtol, atol=0.0, etol=float("inf"), stall_rtol=0.0,
                       stall_etol=float("inf"), max_iter=max_iter),
-        n_steps=n_steps, max_cutbacks=max_cutbacks, predictor="none", adaptive=True,
-        max_increment=max_increment,
-        max_steps=4 * n_steps + 4 * int(max_cutbacks))
+        n_steps=reach, max_cutbacks=max_cutbacks, predictor="none", adaptive=True,
+        max_increment=max_increment, max_steps=4 * n_steps + 4 * int(max_cutbacks))
     out = VolumePath([], [], [], [], V0, 0.0)
 
     def callback(rec, base):
         if not rec.converged:
             return None
-        st, p, _, _ = base
+        st, p, arc, _ = base
+        out.arc_lengths.append(float(arc))
         out.volumes.append(float(_volume_of(model, st)))
         out.pressures.append(float(p))
         out.states.append(st)
@@ -309,9 +335,16 @@ def inflate_arclength(model: shell.ShellModel, params: shell.ShellParams, state,
             stop = True
         return stop
 
-    base = (state, jnp.asarray(float(pressure), jnp.float64), jnp.asarray(0.0), n / norm)
-    sol = newton.solve_host(path, problem, base, 0.0,
-                            [float(step) * float(path.max_increment) * (n_steps + 1)],
+    p = jnp.asarray(float(pressure), jnp.float64)
+    # The first normal plane is the path's own tangent there, not the hint: near a fold of the
+    # volume the path turns into a local mode nearly orthogonal to the increments before it
+    # (the quick C print: a secant direction there cut no nearby path state).
+    n = _tangent(problem, state, p, n / norm)
+    if not bool(jnp.all(jnp.isfinite(n))):
+        raise ValueError("inflate_arclength: the tangent at the start is not finite (a singular "
+                         "tangent stiffness at the start state?)")
+    base = (state, p, jnp.asarray(0.0), n)
+    sol = newton.solve_host(path, problem, base, 0.0, [float(step) * reach],
                             callback=callback, error=shell.ConvergenceError, throw=throw)
     out.message = "" if sol.result == newton.RESULTS.stopped else sol.message  # stops asked for
     out.time = time.perf_counter() - t0

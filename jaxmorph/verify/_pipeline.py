@@ -202,7 +202,10 @@ def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, V0,
         return
     dx = np.asarray(states[-1].x) - np.asarray(states[-2].x)
     direction = np.concatenate([dx, np.zeros((len(dx), 2))], 1).reshape(-1)
-    step = float(np.linalg.norm(dx))
+    # a quarter of the last volume step: near the fold the path turns sharply (a full one
+    # jumped back to V/V0 1.93 from 2.04 on the quick C print at ratio 20); the increments
+    # grow back up to the volume step's size on easy steps
+    step = 0.25 * float(np.linalg.norm(dx))
     if not step > 0:
         return
     peak = [max(bent(s) for s in states)]
