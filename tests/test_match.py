@@ -142,6 +142,12 @@ def test_refine_refuses_a_matched_load_near_the_pressure_maximum(tubes, monkeypa
     monkeypatch.setattr(_run, "matched_load", fake(0.5, past=True))
     with pytest.raises(ValueError, match="only past its pressure maximum"):
         refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+    # never reached, its largest bend past the maximum: the message says which
+    monkeypatch.setattr(_run, "matched_load", lambda *a, **k: verify.Match(
+        False, 7.28, 1.63, 19.0, 20.0, 1.0, 2.0, X, X[:, 0], X, True, 0.5))
+    with pytest.raises(ValueError, match=r"never bends as far as the design \(20.00°\); its "
+                       r"largest bend, 19.00°, lies past its pressure maximum"):
+        refine.verification_load(m, np.zeros(m.n_elements, int), meta)
     monkeypatch.setattr(_run, "matched_load", fake(0.5))
     load = refine.verification_load(m, np.zeros(m.n_elements, int), meta)
     assert load["source"] == "matched" and load["pressure_kPa"] == 7.28

@@ -301,10 +301,13 @@ def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF
                      progress=lambda s: say(f"  {s}"))
     L = float(np.ptp(np.asarray(target[0]), axis=0).max())
     if m.past_pressure_maximum:
-        raise ValueError(f"the print bends as far as the design ({m.design_bend_deg:.2f}°) only "
-                         f"past its pressure maximum (at {m.load_kPa:.3g} kPa, V/V0 = "
-                         f"{m.volume_ratio:.3f}): the refinement's pressure-controlled inflation "
-                         "cannot reach that state; pass a pressure (--pressure) below the maximum")
+        what = (f"bends as far as the design ({m.design_bend_deg:.2f}°) only" if m.reached else
+                f"never bends as far as the design ({m.design_bend_deg:.2f}°); its largest bend, "
+                f"{m.bend_deg:.2f}°, lies")
+        raise ValueError(f"the print {what} past its pressure maximum (at {m.load_kPa:.3g} kPa, "
+                         f"V/V0 = {m.volume_ratio:.3f}): the refinement's pressure-controlled "
+                         "inflation cannot reach that state; pass a pressure (--pressure) below "
+                         "the maximum")
     if m.reached and m.path_stiffness_ratio < LIMIT_POINT_SLOPE:
         raise ValueError(
             f"the print's matched load, {m.load_kPa:.3g} kPa (V/V0 = {m.volume_ratio:.3f}), lies "
@@ -318,7 +321,8 @@ def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF
             f"RMS {m.rms_mm:.3f} mm there")
     else:
         say(f"the print never bends as far as the design (at most {m.bend_deg:.2f}° of "
-            f"{m.design_bend_deg:.2f}°): refining at its last state's load, {m.load_kPa:.3g} kPa")
+            f"{m.design_bend_deg:.2f}°): refining at the load of its largest bend, "
+            f"{m.load_kPa:.3g} kPa")
     return {"pressure_kPa": m.load_kPa, "source": "matched", "matched": m.summary(L)}
 
 
