@@ -150,10 +150,11 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
                 break
             vr = vr + dv
             try:
-                # three halvings, not eight: a failing step past a limit point otherwise
-                # spends minutes in 25-iteration attempts (measured: > 7 min at V/V0 = 1.9)
+                # one halving of at most 12 iterations, not eight of 25: a step that fails
+                # near a fold of the volume is handed to arc length below, and failing
+                # attempts are the expensive part (converged volume steps take 3–6)
                 path = inflate_volume(model, params, [vr], state=state, pressure=ps[-1],
-                                      max_cutbacks=3)
+                                      max_cutbacks=VOLUME_CUTBACKS, max_iter=VOLUME_ITERATIONS)
             except Exception as e:  # noqa: BLE001 - keep the converged part of the path
                 # a cut-back step may have converged part of the way: keep that state too
                 part = getattr(e, "last_state", None)
@@ -183,6 +184,9 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
     bend = [float(tube.bend_angle(s.x, X, tip)) for s in states]
     return np.asarray(ps), states, np.asarray(bend), model, params
 
+
+# Volume steps: halvings and Newton iterations before the path is handed to arc length.
+VOLUME_CUTBACKS, VOLUME_ITERATIONS = 1, 12
 
 # Past a limit point the print's bend angle can fall again (a soft patch bulging while the
 # rest of the tube unloads): the arc-length path stops once it lies this far (deg) below the
