@@ -143,6 +143,33 @@ def test_sphere_arc_length_through_limit_point(sphere):
                                  0.0 * direction, step)
 
 
+def test_volume_path_handed_to_arc_length_stops_past_the_peak(sphere):
+    """The verify pipeline's hand-over (`_follow_arclength`): from two volume-controlled states
+    the path goes on by arc length and stops once the followed measure has fallen
+    `BEND_DROP_DEG` below its largest value. Measured here by a stand-in for the bend angle
+    that peaks where the balloon's pressure does, `30 P̂(λ)` (λ from the state): the path
+    passes the limit point (λ = 7^(1/6) = 1.383) and ends within one step of the drop."""
+    from jaxmorph.verify._control import cavity_volume
+    from jaxmorph.verify._pipeline import BEND_DROP_DEG, _follow_arclength
+
+    m, model, params = sphere
+    start = verify.inflate_volume(model, params, np.array([1.2, 1.25]) ** 3)
+    states, ps = list(start.states), list(start.pressures)
+    measure = lambda st: 30.0 * float(verify.membrane_sphere(_sphere_stretch(st.x)))  # noqa: E731
+    V0 = float(cavity_volume(m.triangles, params.X))
+    lines = []
+    _follow_arclength(model, params, states, ps, measure, None, 1.0, V0, 10.0, lines.append)
+    values = [measure(st) for st in states]
+    k = int(np.argmax(values))
+    assert len(states) > 4 and 2 < k < len(states) - 1  # went on, past the peak
+    assert abs(_sphere_stretch(states[k].x) - 7 ** (1 / 6)) < 0.03
+    assert values[-1] < values[k] - BEND_DROP_DEG <= values[-2]  # stopped at the first drop
+    assert all(line.startswith("arc length") for line in lines)
+    np.testing.assert_allclose(np.array(ps) * R / (MU * H),
+                               verify.membrane_sphere([_sphere_stretch(st.x) for st in states]),
+                               rtol=5e-3)
+
+
 def test_sphere_pressure_control(sphere):
     """Pressure control to P̂(1.1) = 0.791866 reaches λ = 1.1 (0.5 %)."""
     m, model, params = sphere
