@@ -55,6 +55,21 @@ def _with_pressure(params, p):
     return eqx.tree_at(lambda q: q.pressure, params, p)
 
 
+def _two_solves(model, params, solver, h, prepared, state, p, delta):
+    """The bordered systems' common part at the increment `delta` from `state`, pressure `p`:
+    `(Rf, K, V, gf, u₁, u₂)` — free residual, unconstrained tangent values, cavity volume,
+    its free gradient `g`, and `K u₁ = −R`, `K u₂ = g` with one factorisation."""
+    problem = shell.ShellProblem(model, _with_pressure(params, p), solver, h, prepared)
+    Rf, Kc, K = problem.constrained(state, jnp.asarray(1.0), delta)
+    N = model.n_nodes
+    x = state.x + delta.reshape(N, 5)[:, :3]
+    V, gx = jax.value_and_grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(x)
+    g = jnp.concatenate([gx, jnp.zeros((N, 2), gx.dtype)], 1).reshape(-1)
+    gf = jnp.where(model.fixed, 0.0, g)
+    fact = solver.factor(Kc)
+    return Rf, K, V, gf, solver.solve(fact, -Rf), solver.solve(fact, gf)
+
+
 class VolumeProblem(newton.AbstractProblem):
     """Volume control as a `newton.AbstractProblem`: path parameter `V/V₀`, base
     `(ShellState, p)`, iterate `(Δ (5N,), δp)` (the pressure increment from the base's).
@@ -81,18 +96,9 @@ class VolumeProblem(newton.AbstractProblem):
         state, p0 = base
         delta, dp_k = u
         p = p0 + dp_k
-        problem = shell.ShellProblem(self.model, _with_pressure(self.params, p), self.solver,
-                                     self.h, self.prepared)
-        Rf, Kc, K = problem.constrained(state, jnp.asarray(1.0), delta)
         model = self.model
-        N = model.n_nodes
-        x = state.x + delta.reshape(N, 5)[:, :3]
-        V, gx = jax.value_and_grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(x)
-        g = jnp.concatenate([gx, jnp.zeros((N, 2), gx.dtype)], 1).reshape(-1)
-        gf = jnp.where(model.fixed, 0.0, g)
-        fact = self.solver.factor(Kc)
-        u1 = self.solver.solve(fact, -Rf)
-        u2 = self.solver.solve(fact, gf)
+        Rf, K, V, gf, u1, u2 = _two_solves(model, self.params, self.solver, self.h,
+                                           self.prepared, state, p, delta)
         c = V - t * self.volume0
         dp = (-c - gf @ u1) / (gf @ u2)
         step = u1 + dp * u2
@@ -130,18 +136,9 @@ class ArcLengthProblem(newton.AbstractProblem):
         state, p0, s0, n = base
         delta, dp_k = u
         p = p0 + dp_k
-        problem = shell.ShellProblem(self.model, _with_pressure(self.params, p), self.solver,
-                                     self.h, self.prepared)
-        Rf, Kc, K = problem.constrained(state, jnp.asarray(1.0), delta)
         model = self.model
-        N = model.n_nodes
-        x = state.x + delta.reshape(N, 5)[:, :3]
-        gx = jax.grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(x)
-        g = jnp.concatenate([gx, jnp.zeros((N, 2), gx.dtype)], 1).reshape(-1)
-        gf = jnp.where(model.fixed, 0.0, g)
-        fact = self.solver.factor(Kc)
-        u1 = self.solver.solve(fact, -Rf)
-        u2 = self.solver.solve(fact, gf)
+        Rf, K, _, gf, u1, u2 = _two_solves(model, self.params, self.solver, self.h,
+                                           self.prepared, state, p, delta)
         ds = t - s0
         c = n @ delta - ds
         dp = (-c - n @ u1) / (n @ u2)
@@ -152,9 +149,8 @@ class ArcLengthProblem(newton.AbstractProblem):
             satisfied=jnp.abs(c) <= self.stol * jnp.abs(ds))
 
     def advance(self, base, u):
-        state, p0, s0, _ = base
+        state, p0, s0, n = base
         delta, dp = u
-        _, _, _, n = base
         # s advances by the constrained length n·Δ (= Δs to `stol`), so that the path
         # follower's parameter and the base's agree; the new direction is the secant Δ/|Δ|.
         return (shell.update_state(state, delta), p0 + dp, s0 + n @ delta,
@@ -165,14 +161,8 @@ class ArcLengthProblem(newton.AbstractProblem):
 def _tangent(problem: ArcLengthProblem, state, pressure, hint):
     """The path's tangent at a converged `state`: `K⁻¹ g` (the nodal rates per unit pressure,
     free DOFs), normalised and turned to the side of `hint`."""
-    base = (state, pressure, jnp.asarray(0.0), hint)
-    model = problem.model
-    shell_problem = shell.ShellProblem(model, _with_pressure(problem.params, pressure),
-                                       problem.solver, problem.h, problem.prepared)
-    _, Kc, _ = shell_problem.constrained(state, jnp.asarray(1.0), jnp.zeros(model.n_dofs))
-    gx = jax.grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(base[0].x)
-    g = jnp.concatenate([gx, jnp.zeros((model.n_nodes, 2), gx.dtype)], 1).reshape(-1)
-    u2 = problem.solver.solve(problem.solver.factor(Kc), jnp.where(model.fixed, 0.0, g))
+    *_, u2 = _two_solves(problem.model, problem.params, problem.solver, problem.h,
+                         problem.prepared, state, pressure, jnp.zeros(problem.model.n_dofs))
     t = u2 / jnp.linalg.norm(u2)
     return jnp.where(hint @ t < 0, -t, t)
 
