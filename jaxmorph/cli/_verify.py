@@ -29,7 +29,8 @@ def register(sub):
     p.add_argument("--ratio", type=float, default=None,
                    help="stiff/soft modulus ratio (S10); default: the S7 presets (≈ 60)")
     p.add_argument("--control", choices=("pressure", "volume"), default="pressure",
-                   help="inflation control (volume passes pressure maxima; default pressure)")
+                   help="inflation control (volume passes pressure maxima, and hands over to "
+                        "arc length where the volume itself turns back; default pressure)")
     p.add_argument("--max-volume", type=float, default=3.0,
                    help="volume control stops at this cavity volume ratio V/V0 (default 3)")
     p.add_argument("--no-design", action="store_true",

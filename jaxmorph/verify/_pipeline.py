@@ -107,8 +107,11 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
     path past it until the largest requested pressure — or, with `until_bend_deg`, the first
     state bent at least that far, at any pressure (the requested pressures then only size the
     first step: a print whose pressure maximum lies below the design's bend is followed through
-    it) — or the cavity volume `max_volume_ratio · V₀`, whichever comes first). A volume step
-    that fails to converge ends the path there: the states so far are returned, not lost."""
+    it) — or the cavity volume `max_volume_ratio · V₀`, whichever comes first). Where a volume
+    step fails to converge (a fold of the volume) the path goes on by arc length from the last
+    converged state (`_follow_arclength`: until the same ends, or the bend falls
+    `BEND_DROP_DEG` below its largest value, or an arc-length step fails); the states so far
+    are returned, not lost."""
     model = shell.ShellModel.build(mesh, tube.boundary_conditions(mesh))
     law = two_phase(phase, stiff, soft)
     tip = tube.tip_ring(mesh)
@@ -334,7 +337,9 @@ def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
     control (through pressure maxima) until it bends as far as the design `target`
     (`read_design_shape` / `pattern_design`), at any pressure (first step `pressure_kpa /
     steps`, `pressure_kpa` by default twice `default_pressure_kpa` of the geometry), at most to
-    `max_volume_ratio · V₀` or the first volume step that fails. **Returns** the `Match` (`load_kPa`, `reached`,
+    `max_volume_ratio · V₀`; past a fold of the volume by arc length, until the bend falls
+    `BEND_DROP_DEG` below its largest value (`inflate_pattern`). **Returns** the `Match`
+    (`load_kPa`, `reached` — if not, the print's largest bend is compared —,
     `past_pressure_maximum`, the shapes and distances)."""
     from ._match import match_design
 
