@@ -149,16 +149,14 @@ def test_volume_path_handed_to_arc_length_stops_past_the_peak(sphere):
     `BEND_DROP_DEG` below its largest value. Measured here by a stand-in for the bend angle
     that peaks where the balloon's pressure does, `30 P̂(λ)` (λ from the state): the path
     passes the limit point (λ = 7^(1/6) = 1.383) and ends within one step of the drop."""
-    from jaxmorph.verify._control import cavity_volume
     from jaxmorph.verify._pipeline import BEND_DROP_DEG, _follow_arclength
 
     m, model, params = sphere
     start = verify.inflate_volume(model, params, np.array([1.2, 1.25]) ** 3)
     states, ps = list(start.states), list(start.pressures)
     measure = lambda st: 30.0 * float(verify.membrane_sphere(_sphere_stretch(st.x)))  # noqa: E731
-    V0 = float(cavity_volume(m.triangles, params.X))
     lines = []
-    _follow_arclength(model, params, states, ps, measure, None, 1.0, V0, 10.0, lines.append)
+    _follow_arclength(model, params, states, ps, measure, None, 1.0, 10.0, lines.append)
     values = [measure(st) for st in states]
     k = int(np.argmax(values))
     assert len(states) > 4 and 2 < k < len(states) - 1  # went on, past the peak

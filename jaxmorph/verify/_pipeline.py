@@ -37,7 +37,7 @@ import numpy as np
 from .. import materials, shell, tube
 from ..linalg import check_memory, shell_memory
 from ..io import atomic_path, check_output_dir, load_bundle, save_figure, write_mesh, write_text
-from ..mesh import TriMesh, unique_edges
+from ..mesh import TriMesh, triangle_areas, unique_edges
 from ._control import inflate_volume
 from ._material import two_phase
 
@@ -138,10 +138,9 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
     elif control == "volume":
         # Volume steps sized from a first pressure-controlled step (the initial compliance).
         small = shell.solve(model, params, load_factors=[pressures[0] / pmax])
-        V0 = float(jnp.sum(jnp.einsum("ei,ei->e", X[mesh.triangles][:, 0],
-                                      jnp.cross(X[mesh.triangles][:, 1], X[mesh.triangles][:, 2])))) / 6
         from ._control import cavity_volume
 
+        V0 = float(cavity_volume(mesh.triangles, X))
         v1 = float(cavity_volume(mesh.triangles, small.state.x)) / V0
         ps, states = [float(pressures[0])], [small.state]
         state, dv = small.state, v1 - 1.0
@@ -171,7 +170,7 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
                              f"{str(e).splitlines()[0]}; following the path by arc length")
                 # the volume turns back here (a fold in V) or the path is too curved: go on by
                 # arc length from the last converged state, in the direction it came from
-                _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, V0,
+                _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax,
                                   max_volume_ratio, progress)
                 break
             state = path.states[-1]
@@ -197,13 +196,13 @@ VOLUME_CUTBACKS, VOLUME_ITERATIONS = 1, 12
 BEND_DROP_DEG = 1.0
 
 
-def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, V0,
-                      max_volume_ratio, progress, max_steps=60):
+def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, max_volume_ratio,
+                      progress, max_steps=60):
     """Continue the path of `states` / `ps` (lists, appended to) by arc length
     (`inflate_arclength`) until the print bends `until_bend_deg` (or, without one, the pressure
     returns to `pmax`), its bend angle falls `BEND_DROP_DEG` below the largest so far, the volume
     reaches `max_volume_ratio · V₀`, `max_steps` increments or a failed increment."""
-    from ._control import cavity_volume, inflate_arclength
+    from ._control import inflate_arclength
 
     if len(states) < 2:
         return
@@ -220,15 +219,14 @@ def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, V0,
     def until(st):
         b = bent(st)
         peak[0] = max(peak[0], b)
-        v = float(cavity_volume(model.mesh.triangles, st.x)) / V0
         if until_bend_deg is not None and b >= until_bend_deg:
             return True
-        return b < peak[0] - BEND_DROP_DEG or v >= max_volume_ratio
+        return b < peak[0] - BEND_DROP_DEG
 
-    def report(k, v, p, its):
+    def report(k, v, p, its):  # V/V0 from inflate_arclength's own volume of the state
         if progress is not None:
             progress(f"arc length {k}: V/V0 = {v:.4f}  p = {1e3 * p:.3f} kPa  ({its} iterations)")
-        return until_bend_deg is None and k > 1 and p >= pmax
+        return v >= max_volume_ratio or (until_bend_deg is None and k > 1 and p >= pmax)
 
     path = inflate_arclength(model, params, states[-1], ps[-1], direction, step,
                              max_steps=max_steps, until=until, progress=report, throw=False)
@@ -515,12 +513,8 @@ def bend_peak(X, triangles, states, bend, ps, vol) -> dict:
            "passed": bool(k < len(b) - 1 and b[-1] < b[k] - 0.5 * BEND_DROP_DEG)}
     if out["passed"]:
         T = np.asarray(triangles)
-
-        def areas(x):
-            e = np.asarray(x, float)[T]
-            return 0.5 * np.linalg.norm(np.cross(e[:, 1] - e[:, 0], e[:, 2] - e[:, 0]), axis=1)
-
-        growth = areas(states[-1].x) / areas(states[k].x) - 1.0
+        growth = (np.asarray(triangle_areas(jnp.asarray(states[-1].x), T))
+                  / np.asarray(triangle_areas(jnp.asarray(states[k].x), T)) - 1.0)
         j = int(np.argmax(growth))
         out.update({"localised_at_mm": np.asarray(X)[T[j]].mean(0).round(3).tolist(),
                     "area_growth_max": float(growth[j]),
@@ -556,6 +550,5 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir):
 
 
 def _area_fraction(mesh, phase):
-    x = np.asarray(mesh.points)[np.asarray(mesh.triangles)]
-    a = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
+    a = np.asarray(triangle_areas(mesh.points, mesh.triangles))
     return a[phase == 1].sum() / a.sum()
