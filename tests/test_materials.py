@@ -228,3 +228,22 @@ def test_plane_stress_derivative_closed_form_matches_autodiff(composite):
     Cl = mat.to_local_frame(mat.stiffness_tensor(B, a), R)
     dCl = mat.to_local_frame(mat.stiffness_tensor_jvp(B, a, da), R)
     np.testing.assert_allclose(mat.plane_stress_jvp(Cl, dCl), auto, rtol=1e-12, atol=1e-10)
+
+
+def test_laminate_constants_are_the_prints_parallel_and_series_moduli():
+    """The print of two Neo-Hookeans as a composite: `Ef`, `Em` the phases' small-strain E
+    (closed form from μ = 2 C10, K = 2/D1), so `rule_of_mixtures` gives the laminate's
+    parallel (area mean) and series (harmonic mean) moduli; bad fractions refused."""
+    c = mat.laminate_constants(mat.STIFF, mat.SOFT, 0.3)
+    for key, m in (("Ef", mat.STIFF), ("Em", mat.SOFT)):
+        mu, K = 2 * float(m.C10), 2 / float(m.D1)
+        assert c[key] == pytest.approx(9 * K * mu / (3 * K + mu), rel=1e-14)
+    assert c["Vf"] == 0.3 and c["nu"] == pytest.approx(0.4516, abs=1e-4)
+    t = mat.rule_of_mixtures(**c)
+    assert float(t.E1) == pytest.approx(0.3 * c["Ef"] + 0.7 * c["Em"], rel=1e-14)
+    assert float(t.E2) == pytest.approx(1 / (0.3 / c["Ef"] + 0.7 / c["Em"]), rel=1e-14)
+    s7 = mat.laminate_constants()
+    assert (s7["Ef"], s7["Em"]) == pytest.approx((3.7336, 0.061954), rel=1e-4)
+    for bad in (0.0, 1.0, -0.2):
+        with pytest.raises(ValueError, match="fraction must be in"):
+            mat.laminate_constants(fraction=bad)

@@ -8,17 +8,20 @@ import re
 
 import pytest
 
-from jaxmorph import pipeline
+from jaxmorph import pipeline, verify
 from jaxmorph.cli import main
 
 # A 24 mm tube with 6 nodes around (44 nodes), 1 MMA iteration; the pattern on the mesh refined
 # twice (674 nodes) under the literal reading of Eq. 12 (forms a pattern on this tiny tube,
-# where the lateral reading's stripes along the fibres cannot fit); 2 pressure steps.
+# where the lateral reading's stripes along the fibres cannot fit); 2 pressure steps; a fibre
+# modulus of its own (verify must re-run the design in the design's material, not the default).
 TINY = """
 [geometry]
 length = 24.0
 radius = 4.0
 n_circ = 6
+[material]
+Ef = 30.0
 [newton]
 n_steps = 3
 [optimiser]
@@ -131,6 +134,12 @@ def test_run_outputs_and_report(run_dir):
     assert s["verify"]["final_bend_angle_deg"] == vs["final_bend_angle_deg"]
     assert s["verify"]["final_pressure_kPa"] == pytest.approx(1.0)
     assert s["pattern"]["stripe_period_mm"] == ps["s5"]["stripe_period_mm"]
+    # verify re-runs the design at its own load case in its own material: the design's bend
+    d = verify.read_design_shape(out / "design")
+    assert float(d.material.E1) == pytest.approx(0.5 * 30.0 + 0.5 * 0.7)
+    curve = vs["matched"]["design_curve"]
+    assert curve["load_fraction"][-1] == pytest.approx(1.0)
+    assert curve["bend_deg"][-1] == pytest.approx(ds["bend_angle_deg"], rel=1e-6, abs=1e-6)
     # the pattern stage ran on the design stage's mesh, refined twice (4^2 x the triangles)
     assert ps["triangles"] == 16 * ds["elements"]
     assert ps["design"]["directory"].endswith("design")

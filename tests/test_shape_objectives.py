@@ -218,6 +218,9 @@ BAD_FIELDS = [
     ({"objective": {"curve": [[0, 0, 0], [0, 1]]}}, "objective.curve"),
     ({"objective": {"curve": [[0, 0, 0], [0, 0, 1]], "curve_file": "c.csv"}},
      "objective.curve_file"),
+    ({"objective": {"twist_deg": "none"}}, "objective.twist_deg"),
+    ({"objective": {"twist_deg": float("inf")}}, "objective.twist_deg"),
+    ({"objective": {"twist_deg": 0.0, "match": "arc_length"}}, "objective.twist_deg"),
 ]
 
 
@@ -269,6 +272,32 @@ weight_tangent = 2.0
     q = design.problem_from_dict({**TINY, "objective": {"kind": "centreline", "match": "arc_length",
                                                          "curve": "arc", "angle_deg": 60.0}})
     assert isinstance(q.build().objective, design.CentrelineTarget)
+
+
+def test_centreline_twist_target_scores_the_tip_frame():
+    """`twist_deg` (default "free": not scored) adds `TipTwist` to the centreline score: the
+    tip frame, not only its tangent. Its value at a rigid twist of the tip ring is the closed
+    form `w ℓ² (1 − cos(θ − θ̂))`; the twist case refuses it (its target is `angle_deg`)."""
+    free = design.builtin_problem("c-shape", overrides=TINY).build().objective
+    assert "twist" not in free.names
+    over = {**TINY, "objective": {"twist_deg": 10.0, "weight_twist": 2.0}}
+    b = design.builtin_problem("c-shape", overrides=over).build()
+    assert b.objective.names[-1] == "twist" and b.objective.weights[-1] == 2.0
+    term = b.objective.terms[-1]
+    assert float(term.target) == pytest.approx(np.radians(10.0))
+    X = np.asarray(b.mesh.points)
+    ring = np.asarray(term.ring)
+    c = X[ring].mean(0)
+    th = np.radians(25.0)  # the tip ring turned by 25° about the axis (+z) through its centre
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    x = X.copy()
+    x[ring] = (X[ring] - c) @ R.T + c
+    assert float(term.angle(jnp.asarray(x))) == pytest.approx(th, rel=1e-10)
+    ell = term.scale
+    assert float(term(shell.ShellState(x=jnp.asarray(x), triads=None), None)) == pytest.approx(
+        ell ** 2 * (1 - np.cos(np.radians(15.0))), rel=1e-10)
+    with pytest.raises(ValueError, match="twist kind"):
+        design.builtin_problem("twist", overrides={"objective": {"twist_deg": 5.0}})
 
 
 def test_builtin_cases_use_the_curve_score():

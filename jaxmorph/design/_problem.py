@@ -27,8 +27,11 @@ Objectives (`[objective]`, `kind` =):
   tip direction against the curve's end tangent (`TipTangent`, length scale the radius) +
   `weight_length` × the change of centreline length against the curve's (`LengthChange`), all
   mm², weights default 1, and `weight_sections` (default 0) × every section's normal against
-  the curve's tangent there (`SectionTangents`: bend, do not shear). `match = "arc_length"` is the former `CentrelineTarget` (each
-  section against the curve's point at its reference arc-length fraction).
+  the curve's tangent there (`SectionTangents`: bend, do not shear); `twist_deg` (default
+  `"free"`: not scored) a tip twist target in degrees, scored as `weight_twist` × `TipTwist`
+  (the tip's whole frame, not only its tangent). `match = "arc_length"` is the former
+  `CentrelineTarget` (each section against the curve's point at its reference arc-length
+  fraction).
 - `twist`: rotate the tip section about the tube axis by `angle_deg`: with `match = "curve"`
   the straight axis as the curve (terms as above) plus `weight_twist` × `TipTwist` (the
   `jaxmorph.tube.twist_angle` of the tip against `angle_deg`); `match = "arc_length"`: the tip
@@ -126,6 +129,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "weight_tangent": ((int, float), 1.0, "nonnegative"),
         "weight_length": ((int, float), 1.0, "nonnegative"),
         "weight_twist": ((int, float), 1.0, "nonnegative"),
+        # the centreline kind's tip twist target (deg) or "free" (not scored)
+        "twist_deg": ((int, float, str), "free", None),
         "weight_sections": ((int, float), 0.0, "nonnegative"),
     },
     "optimiser": {
@@ -278,9 +283,19 @@ def _cross_checks(p: DesignProblem):
             check_points(c, "objective.curve")
         if o["curve_file"]:
             read_curve(o["curve_file"], o["units"])  # a bad file fails here, naming its line
+    t = o["twist_deg"]
+    if isinstance(t, str) and t != "free":
+        raise ValueError(f"objective.twist_deg: a twist angle (deg) or \"free\", got {t!r}")
+    if not isinstance(t, str):
+        if not np.isfinite(t):
+            raise ValueError(f"objective.twist_deg: must be finite, got {t!r}")
+        if o["kind"] != "centreline" or o["match"] != "curve":
+            raise ValueError("objective.twist_deg: only for kind = \"centreline\" with match = "
+                             f"\"curve\" (got kind {o['kind']!r}, match {o['match']!r}; the twist "
+                             "kind's target is angle_deg)")
     if o["kind"] in ("centreline", "twist") and o["match"] == "curve":
         names = (["curve", "tip", "tangent", "length", "sections"]
-                 + (["twist"] if o["kind"] == "twist" else []))
+                 + (["twist"] if _twist_target(o) is not None else []))
         if not any(o[f"weight_{k}"] > 0 for k in names):
             raise ValueError(f"objective.weight_curve: the weights {', '.join(f'weight_{k}' for k in names)}"
                              " are all zero; nothing to minimise")
@@ -501,6 +516,16 @@ def target_centreline(curve, angle_deg, length, s_eval):
     return np.stack([np.interp(s_eval / L, frac, pts[:, j]) for j in range(3)], axis=1)
 
 
+def _twist_target(objective):
+    """The tip twist target (rad) a curve-matching objective scores (`TipTwist`), or None: the
+    twist kind's `angle_deg`, the centreline kind's `twist_deg` unless "free"."""
+    o = objective
+    if o["kind"] == "twist":
+        return float(np.radians(o["angle_deg"]))
+    t = o.get("twist_deg", "free")
+    return None if isinstance(t, str) else float(np.radians(t))
+
+
 def target_curve(objective: dict, length: float, n: int = CURVE_POINTS) -> np.ndarray:
     """`(n, 3)` target curve (mm) of a validated `[objective]` table in the tube's frame (base
     centre at the origin, initial tangent +z), equally spaced in arc length: the built-in
@@ -662,7 +687,7 @@ def _build(p: DesignProblem) -> BuiltProblem:
         rings = np.stack([_tube.order_ring(X, np.flatnonzero(row)) for row in W[1:]])
         obj = tube_shape_objective(
             W, _tube.tip_ring(m), X, target_curve(o, g["length"]), weights, g["radius"],
-            np.radians(o["angle_deg"]) if kind == "twist" else None, section_rings=rings)
+            _twist_target(o), section_rings=rings)
     elif kind == "centreline":  # match = "arc_length": sections at their reference arc lengths
         obj = CentrelineTarget(W, section_targets(o, g["length"], s))
     elif kind == "twist":

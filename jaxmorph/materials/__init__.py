@@ -17,8 +17,12 @@ Neo-Hookean (verification):
 - `NeoHookean(C10, D1)`, presets `STIFF`, `SOFT` (Table 1 of S7)
 - `neo_hookean_energy(material, C)`, `neo_hookean_energy_green`, `second_piola_kirchhoff`
 - conversions `from_mu_K`, `from_E_nu`, `E_nu_to_mu_K`, `mu_K_to_E_nu`
+
+Between the two: `laminate_constants(stiff, soft, fraction)`, the rule-of-mixtures constants
+(`Ef`, `Em`, `Vf`, `nu`) of the two-material print, for a design made in the print's moduli.
 """
 
+from ._laminate import laminate_constants
 from ._neohookean import (
     SOFT,
     STIFF,
@@ -62,7 +66,8 @@ from ._transverse import (
 )
 
 __all__ = [
-    "SOFT", "STIFF", "E_nu_to_mu_K", "NeoHookean", "from_E_nu", "from_mu_K", "mu_K_to_E_nu",
+    "SOFT", "STIFF", "laminate_constants", "E_nu_to_mu_K", "NeoHookean", "from_E_nu",
+    "from_mu_K", "mu_K_to_E_nu",
     "neo_hookean_energy", "neo_hookean_energy_green", "second_piola_kirchhoff",
     "SHELL_VOIGT_PAIRS", "plane_stress", "plane_stress_in_frame", "plane_stress_jvp", "shell_voigt_to_3x3",
     "to_local_frame", "VOIGT_PAIRS", "RotationCoefficients", "TensorComponents",

@@ -16,7 +16,8 @@ the orientation design's.
 - `verify_pattern` / `write_verification`: the `jaxmorph verify DIR -o OUT` pipeline;
   `default_pressure_kpa(mesh, thickness, soft)`: its default final pressure, `μ_soft t / R`;
   `matched_load(mesh, phase, design)`: the print's load of equal S8 bend angle with the design
-  (`pattern_design(metadata)` / `read_design_shape(dir)`: the design's shape at its load case).
+  (`pattern_design(metadata)` / `read_design_shape(dir)` -> `DesignShape`: the design's shape
+  at its load case and its material).
 """
 
 from ._analytic import closed_tube_axial_stretch, membrane_sphere, membrane_tube
@@ -24,8 +25,8 @@ from ._control import VolumePath, cavity_volume, inflate_arclength, inflate_volu
 from ..tube import bend_angle, section_normal  # the one definition (jaxmorph.tube)
 from ._geometry import octant_model, sphere_octant, tube_octant
 from ._match import Match
-from ._pipeline import (InflationStopped, default_pressure_kpa, design_shapes, inflate_pattern,
-                        matched_load, pattern_design, read_design_shape, read_pattern,
+from ._pipeline import (DesignShape, InflationStopped, default_pressure_kpa, design_shapes,
+                        inflate_pattern, matched_load, pattern_design, read_design_shape, read_pattern,
                         refine_pattern, verify_pattern)
 from ._material import NeoHookeanShell, modulus_ratio_materials, two_phase
 
@@ -34,4 +35,4 @@ __all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "VolumePat
            "tube_octant", "octant_model", "membrane_sphere", "membrane_tube",
            "closed_tube_axial_stretch", "read_pattern", "refine_pattern", "inflate_pattern",
            "default_pressure_kpa", "design_shapes", "verify_pattern", "Match", "matched_load",
-           "InflationStopped", "pattern_design", "read_design_shape"]
+           "InflationStopped", "pattern_design", "read_design_shape", "DesignShape"]

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import NamedTuple
 from xml.sax.saxutils import quoteattr
 
 import jax.numpy as jnp
@@ -236,13 +237,16 @@ def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, max
     ps.extend(float(p) for p in path.pressures)
 
 
-def design_shapes(mesh, fibre, pressures, thickness=1.0, progress=None):
-    """The orientation design at `pressures` (MPa): SVK composite (rule of mixtures, model.md §2)
-    with `a = n⊗n` from `fibre`. **Returns** `(pressures, states, bend (deg))`."""
+def design_shapes(mesh, fibre, pressures, thickness=1.0, material=None, progress=None):
+    """The orientation design at `pressures` (MPa): SVK composite `material`
+    (`materials.TransverselyIsotropic`; default `materials.rule_of_mixtures()`, model.md §2 —
+    pass the design's own, `read_design_shape(...).material`) with `a = n⊗n` from `fibre`.
+    **Returns** `(pressures, states, bend (deg))`."""
     model = shell.ShellModel.build(mesh, tube.boundary_conditions(mesh))
     pressures = np.asarray(pressures, float)
     pmax = float(pressures.max())
-    params = model.init_params(shell.StVenantKirchhoff(materials.rule_of_mixtures()),
+    material = materials.rule_of_mixtures() if material is None else material
+    params = model.init_params(shell.StVenantKirchhoff(material),
                                thickness=thickness, a=_fibre_tensors(fibre), pressure=pmax)
     res = shell.solve(model, params, load_factors=pressures / pmax, keep_states=True,
                       progress=progress)
@@ -277,10 +281,26 @@ def _write_pvd(path, files, times):
                f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
 
 
-def read_design_shape(design_dir):
-    """`(X (N, 3), x (N, 3), triangles (M, 3), bend_deg, pressure_kPa, thickness_mm, mesh,
-    fibre (N, 3))` of a design directory (`deformed.vtu`, `summary.json`, `design.npz` of
-    `jaxmorph design`): the design's reference and deformed nodes at its own load case."""
+class DesignShape(NamedTuple):
+    """A tube design at its own load case (`read_design_shape`): reference `X` `(N, 3)` and
+    deformed `x` `(N, 3)` nodes (mm), `triangles` `(M, 3)`, its S8 `bend_deg`, `pressure_kPa`,
+    `thickness_mm`, `mesh`, `fibre` `(N, 3)` and the SVK composite `material` it was designed
+    with (`materials.TransverselyIsotropic`)."""
+    X: np.ndarray
+    x: np.ndarray
+    triangles: np.ndarray
+    bend_deg: float
+    pressure_kPa: float
+    thickness_mm: float
+    mesh: TriMesh
+    fibre: np.ndarray
+    material: materials.TransverselyIsotropic
+
+
+def read_design_shape(design_dir) -> DesignShape:
+    """The `DesignShape` of a design directory (`deformed.vtu`, `summary.json`, `design.npz` of
+    `jaxmorph design`): the design's reference and deformed nodes at its own load case, and
+    its material (the problem's `[material]`, rule of mixtures)."""
     import meshio
 
     d = Path(design_dir)
@@ -290,12 +310,14 @@ def read_design_shape(design_dir):
     s = json.loads((d / "summary.json").read_text())
     if "bend_angle_deg" not in s:
         raise ValueError(f"{d}/summary.json: no bend_angle_deg (not a tube design)")
-    load = s["problem"]["load"]
+    load, mp = s["problem"]["load"], s["problem"]["material"]
     b = load_bundle(d / "design.npz")  # the reference mesh; deformed.vtu the nodes at the load
     x = np.asarray(meshio.read(d / "deformed.vtu").points, float)
-    return (np.asarray(b.mesh.points, float), x, np.asarray(b.mesh.triangles),
-            float(s["bend_angle_deg"]), float(load["pressure_kpa"]), float(load["thickness"]),
-            b.mesh, np.asarray(b.fields["fibre"], float))
+    material = materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"], mp["nu"])
+    return DesignShape(np.asarray(b.mesh.points, float), x, np.asarray(b.mesh.triangles),
+                       float(s["bend_angle_deg"]), float(load["pressure_kpa"]),
+                       float(load["thickness"]), b.mesh, np.asarray(b.fields["fibre"], float),
+                       material)
 
 
 def pattern_design(meta):
@@ -456,9 +478,12 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                "final_volume_ratio": float(vol[-1]), "max_pressure_kPa": float(1e3 * ps.max())}
     summary["bend_peak"] = bend_peak(X, mesh.triangles, states, bend, ps, vol)
     if compare_design:
-        # Up to the pattern's pressure maximum (the design's path is monotonic in pressure).
+        # Up to the pattern's pressure maximum (the design's path is monotonic in pressure), in
+        # the design's own material when the design is known.
+        design = target if target is not None else pattern_design(meta)
         pd, dstates, dbend = design_shapes(mesh, fibre, ps[:int(np.argmax(ps)) + 1],
-                                           thickness=thickness)
+                                           thickness=thickness,
+                                           material=None if design is None else design.material)
         n = min(len(dstates), len(states))
         dist = [np.linalg.norm(np.asarray(states[k].x) - np.asarray(dstates[k].x), axis=1)
                 for k in range(n)]
@@ -526,7 +551,7 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir):
     """The matched-load comparison (`_match.match_design`), its files and summary."""
     from ._match import match_design
 
-    dX, dx, dtri, dbend, dp, dt, dmesh, dfibre = target
+    dX, dx, dtri, dbend, dp, dt, dmesh, dfibre, dmaterial = target
     m = match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps, vol,
                      dX, dx, dtri, dbend)
     L = float(np.ptp(dX, axis=0).max())
@@ -535,7 +560,7 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir):
                            "design_position": m.design_x})
     # the design's own path at its load case, for the normalised bend curves
     dps, _, dbends = design_shapes(dmesh, dfibre, np.linspace(0.25, 1.0, 4) * dp * 1e-3,
-                                   thickness=dt)
+                                   thickness=dt, material=dmaterial)
     fd, fp = 1e3 * np.asarray(dps) / dp, 1e3 * np.asarray(ps) / m.load_kPa
     _plot(out / "bend_normalised.png",
           {"design (SVK composite, own load case)": (fd, dbends, "s--"),
