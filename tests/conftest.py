@@ -6,11 +6,16 @@ import os
 # so tests compile with LLVM at -O0: the same HLO-level programs and float64 semantics (no fast
 # math at any level), less compile time (test_refine.py 178 -> 110 s), slower execution that tiny
 # meshes do not notice.
+# Likewise XLA's effort level O0 and JAX's `jax_disable_most_optimizations` (fewer HLO passes,
+# no expensive LLVM passes; no fast math either): test_element.py's prepared-kernel test 36 ->
+# 24 s, test_sensitivity.py 104 -> 85 s (session 12, one file each, no cache).
 # Users, the CLI and benchmarks compile normally. `JAXMORPH_TEST_OPT=1` keeps full optimisation.
-if os.environ.get("JAXMORPH_TEST_OPT", "0") != "1" and \
-        "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               " --xla_backend_optimization_level=0").strip()
+if os.environ.get("JAXMORPH_TEST_OPT", "0") != "1":
+    if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   " --xla_backend_optimization_level=0").strip()
+    os.environ.setdefault("JAX_OPTIMIZATION_LEVEL", "O0")
+    os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax
 import jax.numpy as jnp
