@@ -78,6 +78,34 @@ def test_a_tube_matches_itself_and_a_moved_copy_is_off_by_the_motion(tubes):
     assert mt.path_stiffness_ratio == pytest.approx(0.5)
 
 
+def test_shape_rule_finds_the_closest_blend_of_the_path(tubes):
+    """`match_design(rule="shape")`: the least-RMS blend of consecutive states (closed form on
+    each segment); a path that passes the design's shape finds it exactly, one that ends
+    before it compares its last state, not reached; a bad rule is refused."""
+    from jaxmorph.verify._match import closest_shape
+
+    m, fine = tubes
+    X, Xf = np.asarray(m.points), np.asarray(fine.points)
+    B = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.05], [0.0, 0.02, 0.0]])  # shear along z
+    u = Xf @ B.T  # affine: carried exactly from the coarse design mesh to the fine one
+    design_x = X + 1.3 * (X @ B.T)
+    s_path = [0.0, 0.5, 1.0, 1.5, 2.0]
+    path = np.stack([Xf + s * u for s in s_path])
+    # the closed form on the segment: s = 1.3 -> segment 2, w = 0.6, distance 0
+    k, w, r = closest_shape(path, Xf + 1.3 * u)
+    assert (k, w) == (2, pytest.approx(0.6, abs=1e-12)) and r < 1e-12
+    flat = [0.0] * 5  # the tip does not turn: the bend rule has nothing to find
+    mt = match_design(Xf, path, flat, [1, 2, 3, 4, 5], [1.0] * 5, X, design_x, m.triangles,
+                      0.0, rule="shape")
+    assert mt.reached and mt.load_kPa == pytest.approx(3.6, abs=1e-10) and mt.rms_mm < 1e-10
+    short = match_design(Xf, path[:3], flat[:3], [1, 2, 3], [1.0] * 3, X, design_x,
+                         m.triangles, 0.0, rule="shape")
+    assert not short.reached and short.load_kPa == 3.0
+    with pytest.raises(ValueError, match="rule must be one of"):
+        match_design(Xf, path, flat, [1] * 5, [1.0] * 5, X, design_x, m.triangles, 0.0,
+                     rule="volume")
+
+
 def test_match_refuses_a_mesh_of_another_tube(tubes):
     m, fine = tubes
     other = np.asarray(fine.points) * [1.0, 1.0, 2.0]  # twice as long
@@ -110,6 +138,19 @@ def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
     # 1.5 kPa, volume control goes on to the design's bend (3 kPa) instead of stopping there
     low = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=1.5, steps=3)
     assert low.reached and low.load_kPa == pytest.approx(3.0, rel=0.02), low.load_kPa
+    # the shape rule on the same print: volume control stops once the distance to the design
+    # has grown past its least value (ShapeStop); the closest shape is the 3 kPa state again
+    from jaxmorph.verify._match import match_design as match
+    stop = verify.ShapeStop(np.asarray(states[-1].x))
+    ps2, st2, b2, _, _ = verify.inflate_pattern(m, phase, [1e-3, 2e-3], thickness=1.0,
+                                                control="volume", until=stop)
+    assert len(stop.rms) == len(st2) and np.argmin(stop.rms) < len(st2) - 2
+    assert stop.rms[-1] >= (1 + verify.SHAPE_RISE) * min(stop.rms)  # it stopped for that
+    sh = match(X, np.stack([np.asarray(s.x) for s in st2]), b2, 1e3 * ps2, np.ones(len(ps2)),
+               X, np.asarray(states[-1].x), m.triangles, float(bend[-1]), rule="shape")
+    assert sh.reached and sh.rule == "shape" and sh.summary(24.0)["rule"].startswith("closest")
+    assert sh.load_kPa == pytest.approx(3.0, rel=0.02), sh.load_kPa
+    assert sh.rms_mm <= mt.rms_mm * (1 + 1e-9) + 1e-12  # the least-RMS blend: never worse
     # refine's load: a given pressure as it is; no design recorded: the geometry's default
     meta = {"design": {"directory": None}}
     assert refine.verification_load(m, phase, meta, pressure_kpa=3.0) == {

@@ -52,6 +52,7 @@ def test_config_defaults_quick_and_errors(tmp_path):
                      ({"pattern": {"fraction": 1.5}}, "pattern.fraction"),
                      ({"pattern": {"t_min": 9000.0}}, "pattern.t_min"),
                      ({"verify": {"compare_design": 1}}, "verify.compare_design"),
+                     ({"verify": {"match_rule": "volume"}}, "verify.match_rule"),
                      ({"geometry": {"n_circ": 3}}, "geometry.n_circ"),
                      ({"pattern": []}, "pattern")]:
         with pytest.raises(ValueError, match=re.escape(msg)):

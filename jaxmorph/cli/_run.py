@@ -16,7 +16,7 @@ def register(sub):
         "[material] [load] [design] [objective] [optimiser] [newton] (see 'jaxmorph design "
         "--help') and [pattern] (fraction, reading, w, l, length_unit, seed, t_max, t_min, tol, "
         "scheme, dt, solver, refine) and [verify] (pressure_kpa, steps, thickness, refine, "
-        "ratio, control, max_volume_ratio, compare_design) and [refine] (iterations, "
+        "ratio, control, max_volume_ratio, compare_design, match, match_rule) and [refine] (iterations, "
         "max_angle_deg, move, method, t_relax, filter_radius, steady: the differentiable pattern "
         "refinement of 'jaxmorph refine', off unless iterations > 0; verify then inflates the "
         "refined pattern); see jaxmorph.pipeline.STAGE_SCHEMA. Unknown keys are errors.\n\n"

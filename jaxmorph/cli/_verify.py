@@ -40,6 +40,10 @@ def register(sub):
     p.add_argument("--no-match", action="store_true",
                    help="skip the comparison with the design's own shape at the matched load "
                         "(the print's load of equal S8 bend angle; matched.vtu, summary 'matched')")
+    p.add_argument("--match-rule", choices=("bend", "shape"), default="bend",
+                   help="the matched load: the print's first state of the design's S8 bend "
+                        "angle (bend, default) or its state closest to the design's shape "
+                        "(shape, least RMS: for designs whose tip does not turn, e.g. the S)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
@@ -56,6 +60,7 @@ def run(args):
                                     ratio=args.ratio, control=args.control,
                                     max_volume_ratio=args.max_volume,
                                     compare_design=not args.no_design, progress=prog,
-                                    design_dir=args.design, match=not args.no_match)
+                                    design_dir=args.design, match=not args.no_match,
+                                    match_rule=args.match_rule)
     print(json.dumps(summary, indent=2))
     return 0

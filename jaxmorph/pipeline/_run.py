@@ -145,7 +145,8 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                                   max_volume_ratio=v["max_volume_ratio"],
                                   compare_design=v["compare_design"], progress=prog,
                                   design_dir=out / "design" if config.problem.geometry["kind"]
-                                  == "tube" else None, match=v["match"])
+                                  == "tube" else None, match=v["match"],
+                                  match_rule=v["match_rule"])
         seconds[stage] = round(time.perf_counter() - ts, 2)
         _mark(out, stage, hashes[stage], True, cfg[stage], seconds[stage])
     from ._report import overlay_figure, shapes_figure, write_report

@@ -12,6 +12,13 @@ the design mesh's reference surface (closest point of the closest triangle), car
 design's deformed surface with the same barycentric weights, and its distance to the print's
 node is the pointwise error (RMS and max, mm). The print mesh of `jaxmorph pattern` is a
 midpoint subdivision of the design mesh, so its nodes lie exactly on design triangles.
+
+The bend rule needs a tip that turns: an S's tip is parallel to its base (≈ 1°), and its first
+state already bends "as far". The **shape rule** (`rule="shape"`, `closest_shape`) takes the
+blend of two consecutive states closest to the design's shape instead (least RMS of the same
+pointwise distance, in closed form on each segment) — "the load at which the print best
+matches the design" without a proxy; `verify` follows the print until that distance has grown
+past its least value (`verify.ShapeStop`). The bend rule stays the default (the S8 quantity).
 """
 
 from __future__ import annotations
@@ -72,6 +79,32 @@ def bracket(bends, target):
     return None
 
 
+def closest_shape(xs, design_x):
+    """`(k, w, rms)`: the blend `(1 − w) xs[k] + w xs[k+1]` of two consecutive states of the
+    path `xs` `(n, P, 3)` closest (least RMS over the nodes) to `design_x` `(P, 3)`; `w` in
+    [0, 1] from the closed form of the quadratic in `w` on each of the two segments beside the
+    closest state (`k + w` is the position along the path; `w = 0` at the last state)."""
+    xs = np.asarray(xs, float)
+    dx = np.asarray(design_x, float)
+    n, P = xs.shape[0], xs.shape[1]
+    rms = np.sqrt(((xs - dx) ** 2).sum(-1).mean(-1))
+    j = int(np.argmin(rms))
+    best = (j, 0.0, float(rms[j])) if j < n - 1 else (n - 1, 0.0, float(rms[j]))
+    for k in (j - 1, j):
+        if k < 0 or k + 1 >= n:
+            continue
+        a, d = xs[k] - dx, xs[k + 1] - xs[k]
+        dd = float((d * d).sum())
+        w = 0.0 if dd == 0 else float(np.clip(-(a * d).sum() / dd, 0.0, 1.0))
+        r = float(np.sqrt(((a + w * d) ** 2).sum() / P))
+        if r < best[2]:
+            best = (k, w, r)
+    return best
+
+
+RULES = {"bend": "bend angle (S8)", "shape": "closest shape (least RMS)"}
+
+
 @dataclasses.dataclass
 class Match:
     """The print at the design's bend angle. `reached` (False: the print's path never bends
@@ -98,10 +131,11 @@ class Match:
     design_x: np.ndarray
     past_pressure_maximum: bool = False
     path_stiffness_ratio: float = float("nan")
+    rule: str = "bend"
 
     def summary(self, length_mm: float) -> dict:
         """The scalar fields (JSON-able), with `rms_over_length` for a tube of `length_mm`."""
-        return {"rule": "bend angle (S8)", "reached": self.reached, "load_kPa": self.load_kPa,
+        return {"rule": RULES[self.rule], "reached": self.reached, "load_kPa": self.load_kPa,
                 "volume_ratio": self.volume_ratio, "bend_deg": self.bend_deg,
                 "design_bend_deg": self.design_bend_deg, "rms_mm": self.rms_mm,
                 "max_mm": self.max_mm, "rms_over_length": self.rms_mm / length_mm,
@@ -109,30 +143,49 @@ class Match:
                 "path_stiffness_ratio": self.path_stiffness_ratio}
 
 
+def design_on_print(X, design_X, design_x, design_triangles):
+    """The design's deformed surface at the print's material points: each print reference node
+    of `X` `(P, 3)` located on the design's reference surface `design_X`, carried to
+    `design_x` `(N, 3)` (`design_triangles` `(M, 3)`). **Returns** `(P, 3)`; `ValueError`
+    when the print mesh does not lie on the design's surface (not the same tube)."""
+    tri, w, gap = locate(X, design_X, design_triangles)
+    L = float(np.ptp(np.asarray(design_X), axis=0).max())
+    if gap.max() > 1e-2 * L:  # the meshes must describe the same tube
+        raise ValueError(f"match_design: the print mesh does not lie on the design's reference "
+                         f"surface (a node is {gap.max():.3g} mm off it): not the same tube")
+    return carried(design_x, design_triangles, tri, w)
+
+
 def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, design_triangles,
-                 design_bend_deg) -> Match:
+                 design_bend_deg, rule="bend") -> Match:
     """Compare the print's path with the design's shape at the matched load (module notes).
 
     **Arguments:** `X` `(P, 3)` print reference nodes; `xs` `(n, P, 3)` its converged states
     along the path; `bends`, `pressures_kpa`, `volumes` `(n,)` their S8 bend angles (deg),
     pressures (kPa) and cavity volume ratios; `design_X`, `design_x` `(N, 3)` the design mesh's
     reference and deformed nodes, `design_triangles` `(M, 3)`; `design_bend_deg` the design's
-    bend at its load case.
+    bend at its load case; `rule` `"bend"` (the print's first state of the design's S8 bend;
+    `reached` False when it never bends that far) or `"shape"` (the blend of consecutive states
+    closest to the design's shape, `closest_shape`: for designs whose tip does not turn, an S;
+    `reached` False when the closest is the path's last state — the path may not have gone
+    far enough).
     """
     xs = np.asarray(xs, float)
     if xs.ndim != 3 or len(xs) != len(bends) or len(xs) == 0:
         raise ValueError(f"match_design: {len(bends)} bend angles for states of shape {xs.shape}")
-    tri, w, gap = locate(X, design_X, design_triangles)
-    L = float(np.ptp(np.asarray(design_X), axis=0).max())
-    if gap.max() > 1e-2 * L:  # the meshes must describe the same tube
-        raise ValueError(f"match_design: the print mesh does not lie on the design's reference "
-                         f"surface (a node is {gap.max():.3g} mm off it): not the same tube")
-    dx = carried(design_x, design_triangles, tri, w)
-    hit = bracket(bends, float(design_bend_deg))
+    if rule not in RULES:
+        raise ValueError(f"match_design: rule must be one of {', '.join(map(repr, RULES))}, "
+                         f"got {rule!r}")
+    dx = design_on_print(X, design_X, design_x, design_triangles)
     lerp = lambda v, k, t: (1 - t) * v[k] + t * v[min(k + 1, len(v) - 1)]  # noqa: E731
-    if hit is None:  # never bent that far: the closest state, the largest bend on the path
-        k, t = int(np.argmax(np.asarray(bends, float))), 0.0
+    if rule == "shape":
+        k, t, _ = closest_shape(xs, dx)
+        hit = None if (k == len(xs) - 1 and len(xs) > 1) else (k, t)
     else:
+        hit = bracket(bends, float(design_bend_deg))
+    if hit is None and rule == "bend":  # never bent that far: the state of largest bend
+        k, t = int(np.argmax(np.asarray(bends, float))), 0.0
+    elif hit is not None:
         k, t = hit
     x = lerp(xs, k, t)
     d = np.linalg.norm(x - dx, axis=1)
@@ -144,7 +197,7 @@ def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, desig
                  design_bend_deg=float(design_bend_deg), rms_mm=float(np.sqrt(np.mean(d ** 2))),
                  max_mm=float(d.max()), x=x, distance=d, design_x=dx,
                  past_pressure_maximum=bool(p[:k + 1].max() > load * (1 + 1e-9)),
-                 path_stiffness_ratio=_slope_ratio(p, np.asarray(volumes, float), k))
+                 path_stiffness_ratio=_slope_ratio(p, np.asarray(volumes, float), k), rule=rule)
 
 
 def _slope_ratio(p, v, k):

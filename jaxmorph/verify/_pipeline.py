@@ -40,6 +40,7 @@ from ..linalg import check_memory, shell_memory
 from ..io import atomic_path, check_output_dir, load_bundle, save_figure, write_mesh, write_text
 from ..mesh import TriMesh, triangle_areas, unique_edges
 from ._control import inflate_volume
+from ._match import design_on_print
 from ._material import two_phase
 
 PATTERN_FILE = "pattern.npz"
@@ -101,14 +102,15 @@ class InflationStopped(ValueError):
 
 def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.STIFF,
                     soft=materials.SOFT, control="pressure", max_volume_ratio=3.0, progress=None,
-                    until_bend_deg=None):
+                    until_bend_deg=None, until=None):
     """Inflate the two-material tube. **Returns** `(pressures (MPa), states, bend (deg))` for the
     converged steps (pressure control stops at the last converged step if a pressure maximum is
     met, raising `InflationStopped` with that part of the path; volume control follows the
     path past it until the largest requested pressure — or, with `until_bend_deg`, the first
     state bent at least that far, at any pressure (the requested pressures then only size the
     first step: a print whose pressure maximum lies below the design's bend is followed through
-    it) — or the cavity volume `max_volume_ratio · V₀`, whichever comes first). Where a volume
+    it; likewise with `until`, a `ShellState -> bool` asked once per converged state in order,
+    e.g. `ShapeStop`) — or the cavity volume `max_volume_ratio · V₀`, whichever comes first). Where a volume
     step fails to converge (a fold of the volume) the path goes on by arc length from the last
     converged state (`_follow_arclength`: until the same ends, or the bend falls
     `BEND_DROP_DEG` below its largest value, or an arc-length step fails); the states so far
@@ -147,9 +149,12 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
         state, dv = small.state, v1 - 1.0
         vr = v1
         bent = lambda st: float(tube.bend_angle(st.x, X, tip))  # noqa: E731
-        while ((until_bend_deg is not None or ps[-1] < pmax) and vr + dv <= max_volume_ratio
+        open_ended = until_bend_deg is not None or until is not None
+        while ((open_ended or ps[-1] < pmax) and vr + dv <= max_volume_ratio
                and len(ps) < 200):
             if until_bend_deg is not None and bent(state) >= until_bend_deg:
+                break
+            if until is not None and until(state):
                 break
             vr = vr + dv
             try:
@@ -172,7 +177,7 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
                 # the volume turns back here (a fold in V) or the path is too curved: go on by
                 # arc length from the last converged state, in the direction it came from
                 _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax,
-                                  max_volume_ratio, progress)
+                                  max_volume_ratio, progress, stop=until)
                 break
             state = path.states[-1]
             ps.append(path.pressures[-1])
@@ -191,6 +196,31 @@ def inflate_pattern(mesh, phase, pressures, *, thickness=1.0, stiff=materials.ST
 # Volume steps: halvings and Newton iterations before the path is handed to arc length.
 VOLUME_CUTBACKS, VOLUME_ITERATIONS = 1, 12
 
+class ShapeStop:
+    """`ShellState -> bool` for `inflate_pattern(until=...)` under the shape rule: True once
+    the print has moved away from the design's shape `design_x` `(P, 3)` (its surface at the
+    print's nodes, `_match.design_on_print`) — RMS distance at least `1 + SHAPE_RISE` times
+    the least so far and at least two states past it. `rms` the distances seen, in order."""
+
+    def __init__(self, design_x):
+        self.design_x = np.asarray(design_x, float)
+        self.rms = []
+
+    def __call__(self, state) -> bool:
+        r = float(np.sqrt(((np.asarray(state.x) - self.design_x) ** 2).sum(1).mean()))
+        self.rms.append(r)
+        j = int(np.argmin(self.rms))
+        return len(self.rms) - 1 - j >= 2 and r >= (1.0 + SHAPE_RISE) * self.rms[j]
+
+
+# Under the bend rule a design whose tip turns less than this (deg) gets a note: its load is
+# not defined by the tip angle (an S's tip is parallel to its base).
+BEND_RULE_MIN_DEG = 5.0
+
+# The shape rule follows the print until its distance to the design has grown this much
+# (relative) past the least one.
+SHAPE_RISE = 0.1
+
 # Past a limit point the print's bend angle can fall again (a soft patch bulging while the
 # rest of the tube unloads): the arc-length path stops once it lies this far (deg) below the
 # largest bend so far — beyond that maximum the print does not bend further on its path.
@@ -198,10 +228,10 @@ BEND_DROP_DEG = 1.0
 
 
 def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, max_volume_ratio,
-                      progress, max_steps=60):
+                      progress, max_steps=60, stop=None):
     """Continue the path of `states` / `ps` (lists, appended to) by arc length
-    (`inflate_arclength`) until the print bends `until_bend_deg` (or, without one, the pressure
-    returns to `pmax`), its bend angle falls `BEND_DROP_DEG` below the largest so far, the volume
+    (`inflate_arclength`) until the print bends `until_bend_deg` or `stop(state)` (without
+    either, the pressure returns to `pmax`), its bend angle falls `BEND_DROP_DEG` below the largest so far, the volume
     reaches `max_volume_ratio · V₀`, `max_steps` increments or a failed increment."""
     from ._control import inflate_arclength
 
@@ -222,12 +252,15 @@ def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, max
         peak[0] = max(peak[0], b)
         if until_bend_deg is not None and b >= until_bend_deg:
             return True
+        if stop is not None and stop(st):
+            return True
         return b < peak[0] - BEND_DROP_DEG
 
     def report(k, v, p, its):  # V/V0 from inflate_arclength's own volume of the state
         if progress is not None:
             progress(f"arc length {k}: V/V0 = {v:.4f}  p = {1e3 * p:.3f} kPa  ({its} iterations)")
-        return v >= max_volume_ratio or (until_bend_deg is None and k > 1 and p >= pmax)
+        open_ended = until_bend_deg is not None or stop is not None
+        return v >= max_volume_ratio or (not open_ended and k > 1 and p >= pmax)
 
     path = inflate_arclength(model, params, states[-1], ps[-1], direction, step,
                              max_steps=max_steps, until=until, progress=report, throw=False)
@@ -388,7 +421,8 @@ def _volume_ratios(mesh, X, states):
 
 def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thickness=1.0,
                    refine=0, ratio=None, control="pressure", max_volume_ratio=3.0,
-                   compare_design=True, progress=None, design_dir=None, match=True):
+                   compare_design=True, progress=None, design_dir=None, match=True,
+                   match_rule="bend"):
     """The whole `jaxmorph verify` run. Pressures in kPa here (the CLI's unit), MPa inside.
 
     **Arguments:** `pattern_dir`; `out_dir`; `pressure_kpa` final pressure (default `None`:
@@ -402,7 +436,10 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     print's load of equal S8 bend angle (`jaxmorph.verify._match`; volume control then goes on
     past `pressure_kpa`, through the print's pressure maximum, and stops once the print is bent
     that far): `summary["matched"]`, `matched.vtu`, and both bend
-    curves against the load normalised by each one's matched load in `bend_normalised.png`.
+    curves against the load normalised by each one's matched load in `bend_normalised.png`;
+    `match_rule` `"bend"` (that rule) or `"shape"` (the print's state closest to the design's
+    shape, least RMS: for designs whose tip does not turn, e.g. the S; volume control goes on
+    until the distance has grown `SHAPE_RISE` past its least value, `ShapeStop`).
     **Returns:** the summary dict (also written to `summary.json`).
     """
     t0 = time.perf_counter()
@@ -414,6 +451,8 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         raise ValueError(f"refine must be an integer ≥ 0, got {refine!r}")
     if ratio is not None and not ratio > 0:
         raise ValueError(f"ratio must be > 0, got {ratio}")
+    if match_rule not in ("bend", "shape"):
+        raise ValueError(f"match_rule must be 'bend' or 'shape', got {match_rule!r}")
     check_output_dir(out_dir)  # before any work
     mesh, U, phase, fibre, meta = read_pattern(pattern_dir)
     level = (meta.get("threshold") or {}).get("level")
@@ -445,11 +484,20 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                      "geometry; --pressure to choose)")
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
     stopped = None
+    until_bend, until = (None if target is None or match_rule != "bend" else target[3]), None
+    if target is not None and match_rule == "shape":
+        until = ShapeStop(design_on_print(np.asarray(mesh.points), target.X, target.x,
+                                          target.triangles))
+    if (target is not None and match_rule == "bend" and abs(target.bend_deg) < BEND_RULE_MIN_DEG
+            and progress is not None):
+        progress(f"the design's tip turns only {target.bend_deg:.2f}° (an S?): the bend rule "
+                 "has no load to find; match_rule='shape' (--match-rule shape) compares the "
+                 "closest shape")
     try:
         ps, states, bend, model, params = inflate_pattern(
             mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control=control,
-            max_volume_ratio=max_volume_ratio, progress=progress,
-            until_bend_deg=None if target is None else target[3])
+            max_volume_ratio=max_volume_ratio, progress=progress, until_bend_deg=until_bend,
+            until=until)
     except InflationStopped as e:  # keep the converged part: written below, then the error
         if not e.partial[1]:
             raise
@@ -503,7 +551,11 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                         "shape_rms_over_length": float(cols["shape_rms_mm"][n - 1] / L)})
     if target is not None:
         summary["matched"] = _matched(out, mesh, phase, X, states, bend, ps, vol, target,
-                                      pattern_dir)
+                                      pattern_dir, match_rule)
+        if match_rule == "bend" and abs(target.bend_deg) < BEND_RULE_MIN_DEG:
+            summary["matched"]["note"] = (
+                f"the design's tip turns only {target.bend_deg:.2f}°: the bend rule is "
+                "ill-posed here; use match_rule = 'shape'")
     header = ",".join(cols)
     with atomic_path(out / "bend_angle.csv") as tmp:
         np.savetxt(tmp, np.column_stack(list(cols.values())), delimiter=",",
@@ -547,13 +599,13 @@ def bend_peak(X, triangles, states, bend, ps, vol) -> dict:
     return out
 
 
-def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir):
+def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, rule="bend"):
     """The matched-load comparison (`_match.match_design`), its files and summary."""
     from ._match import match_design
 
     dX, dx, dtri, dbend, dp, dt, dmesh, dfibre, dmaterial = target
     m = match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps, vol,
-                     dX, dx, dtri, dbend)
+                     dX, dx, dtri, dbend, rule=rule)
     L = float(np.ptp(dX, axis=0).max())
     write_mesh(out / "matched.vtu", mesh, points=m.x, cell_data={"phase": phase},
                point_data={"displacement": m.x - X, "distance_to_design": m.distance,
