@@ -141,6 +141,9 @@ def test_run_outputs_and_report(run_dir):
     curve = vs["matched"]["design_curve"]
     assert curve["load_fraction"][-1] == pytest.approx(1.0)
     assert curve["bend_deg"][-1] == pytest.approx(ds["bend_angle_deg"], rel=1e-6, abs=1e-6)
+    # the tiny design's tip turns < 5°: the default rule (auto) matched the closest shape
+    assert ds["bend_angle_deg"] < 5.0 and vs["matched"]["rule"].startswith("closest shape")
+    assert "closest_shape" not in vs["matched"] and "note" not in vs["matched"]
     # the pattern stage ran on the design stage's mesh, refined twice (4^2 x the triangles)
     assert ps["triangles"] == 16 * ds["elements"]
     assert ps["design"]["directory"].endswith("design")
@@ -160,7 +163,8 @@ def test_resume_skips_finished_and_reruns_changed(run_dir, capsys):
                for st in pipeline.STAGES)
     # a changed [verify] section reruns the verification only
     cfg2 = run_dir / "tiny2.toml"
-    cfg2.write_text(TINY.replace("steps = 2", "steps = 1\ncompare_design = false"))
+    cfg2.write_text(TINY.replace("steps = 2", "steps = 1\ncompare_design = false\n"
+                                              "match_rule = \"bend\""))
     assert main(["run", "c-shape", "-c", str(cfg2), "-o", str(out), "--resume", "--quiet"]) == 0
     s2 = json.loads((out / "summary.json").read_text())
     assert [s2["stages"][st]["skipped"] for st in pipeline.STAGES] == [True, True, False]
@@ -171,6 +175,14 @@ def test_resume_skips_finished_and_reruns_changed(run_dir, capsys):
     # far in one step, so its closest state is compared and the summary says so)
     assert sorted(f.name for f in (out / "verify").glob("*.vtu")) == ["matched.vtu", "shape_0000.vtu"]
     assert vs["matched"]["reached"] in (True, False) and vs["matched"]["rms_mm"] >= 0
+    # the bend rule forced on a design whose tip barely turns: a note, and the closest shape
+    # on the same path beside it (never farther than the bend rule's state)
+    m = vs["matched"]
+    assert m["rule"] == "bend angle (S8)" and "ill-posed" in m["note"]
+    assert m["closest_shape"]["rms_mm"] <= m["rms_mm"] + 1e-12
+    rj = json.loads((out / "report.json").read_text())
+    assert rj["print_closest_rms_mm"] == m["closest_shape"]["rms_mm"]
+    assert rj["print_match_rule"] == "bend angle (S8)"
     assert (out / "design" / "summary.json").stat().st_mtime_ns == before["design"]
     # and the stage marks now hold the new verify hash
     h = pipeline.load_config("c-shape", cfg2).stage_hashes()
@@ -186,3 +198,17 @@ def test_run_cli_bad_config_is_one_line_error(tmp_path, capsys):
     assert "presure_kpa" in err and "pressure_kpa" in err
     assert not (tmp_path / "o").exists()
 
+
+
+def test_print_moduli_example_config_is_the_laminate_of_the_print():
+    """examples/s_print_moduli.toml loads as a run config, and its [material] is exactly
+    `materials.laminate_constants()` of the S7 pair (the numbers cannot drift from the print's)."""
+    from pathlib import Path
+
+    from jaxmorph import materials
+
+    ex = Path(__file__).resolve().parents[1] / "examples" / "s_print_moduli.toml"
+    c = pipeline.load_config("s-shape", ex)
+    assert c.problem.material == pytest.approx(materials.laminate_constants(), rel=1e-15)
+    assert c.problem.load["thickness"] == 1.0 and c.verify["match_rule"] == "shape"
+    assert c.problem.objective["twist_deg"] == 0.0

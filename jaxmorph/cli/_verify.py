@@ -40,10 +40,11 @@ def register(sub):
     p.add_argument("--no-match", action="store_true",
                    help="skip the comparison with the design's own shape at the matched load "
                         "(the print's load of equal S8 bend angle; matched.vtu, summary 'matched')")
-    p.add_argument("--match-rule", choices=("bend", "shape"), default="bend",
+    p.add_argument("--match-rule", choices=("auto", "bend", "shape"), default="auto",
                    help="the matched load: the print's first state of the design's S8 bend "
-                        "angle (bend, default) or its state closest to the design's shape "
-                        "(shape, least RMS: for designs whose tip does not turn, e.g. the S)")
+                        "angle (bend) or its state closest to the design's shape (shape, least "
+                        "RMS: for designs whose tip does not turn, e.g. the S); auto (default): "
+                        "bend unless the design's tip turns less than 5 degrees")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 

@@ -43,7 +43,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "max_volume_ratio": ((int, float), 3.0, "positive"),
         "compare_design": (bool, True, None),
         "match": (bool, True, None),
-        "match_rule": (str, "bend", ("bend", "shape")),
+        "match_rule": (str, "auto", ("auto", "bend", "shape")),
     },
     # Beyond the paper (jaxmorph.refine): off unless iterations > 0; the verification then
     # inflates the refined pattern. The refinement works at `pressure_kpa` (None: the print's

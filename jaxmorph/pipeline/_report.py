@@ -182,7 +182,9 @@ def write_report(run_dir, summary: dict) -> Path:
     for sec, title in (("design", "Orientation design"), ("pattern", "Turing pattern (S5)"),
                        ("refine", "Pattern refinement (printed pattern's centreline error)"),
                        ("verify", "Verification (two-material inflation, S8)"),
-                       ("matched", "Print vs design at the matched load (equal S8 bend angle)"),
+                       ("matched", "Print vs design at the matched load (rule: first row)"),
+                       ("closest_shape", "The print's state closest to the design's shape "
+                                         "(same path)"),
                        ("bend_peak", "The print's largest bend (a limit point when passed)")):
         if sec not in summary:
             continue

@@ -166,6 +166,8 @@ def headline(config, summary) -> dict:
     `target_bend_deg` (a C-shape's target), `design_bend_deg`, `design_rms_mm` (centreline to
     target), `print_bend_deg`, `print_match_load` (kPa, the print's load of equal bend),
     `print_match_reached`, `print_rms_mm` / `print_max_mm` (print vs design surfaces there),
+    `print_match_rule`, `print_closest_load` / `print_closest_rms_mm` (under the bend rule: the
+    path's state closest to the design's shape, `verify`'s shape rule on the same path),
     `print_peak_bend_deg` (the largest bend on the print's path) and `print_limit_passed` (the
     path was followed past it: the print does not bend further), `tube_length_mm`, `wall_s`."""
     o, g = config.problem.objective, config.problem.geometry
@@ -177,7 +179,9 @@ def headline(config, summary) -> dict:
             "design_rms_mm": d.get("centreline_rms_error_mm"),
             "print_bend_deg": m.get("bend_deg"), "print_match_load": m.get("load_kPa"),
             "print_match_reached": m.get("reached"), "print_rms_mm": m.get("rms_mm"),
-            "print_max_mm": m.get("max_mm"),
+            "print_max_mm": m.get("max_mm"), "print_match_rule": m.get("rule"),
+            "print_closest_load": (summary.get("closest_shape") or {}).get("load_kPa"),
+            "print_closest_rms_mm": (summary.get("closest_shape") or {}).get("rms_mm"),
             "print_peak_bend_deg": (summary.get("bend_peak") or {}).get("bend_deg"),
             "print_limit_passed": (summary.get("bend_peak") or {}).get("passed"),
             "tube_length_mm": float(g["length"]) if g["kind"] == "tube" else None,
@@ -217,8 +221,11 @@ def collect_summary(out, config, hashes, skipped, seconds) -> dict:
                             "design_final_bend_angle_deg", "shape_rms_mm", "shape_max_mm",
                             "shape_rms_over_length", "final_volume_ratio", "modulus_ratio",
                             "stiff_area_fraction", "nodes", "triangles")),
-        **({"matched": {k: v for k, v in vs["matched"].items() if k != "design_curve"}}
+        **({"matched": {k: v for k, v in vs["matched"].items()
+                        if k not in ("design_curve", "closest_shape")}}
            if vs.get("matched") else {}),
+        **({"closest_shape": vs["matched"]["closest_shape"]}
+           if (vs.get("matched") or {}).get("closest_shape") else {}),
         **({"bend_peak": vs["bend_peak"]} if vs.get("bend_peak") else {}),
         **extra,
         "config": config.to_dict(),

@@ -213,9 +213,10 @@ class ShapeStop:
         return len(self.rms) - 1 - j >= 2 and r >= (1.0 + SHAPE_RISE) * self.rms[j]
 
 
-# Under the bend rule a design whose tip turns less than this (deg) gets a note: its load is
-# not defined by the tip angle (an S's tip is parallel to its base).
+# A design whose tip turns less than this (deg) has no load defined by its tip angle (an S's tip
+# is parallel to its base): match_rule "auto" takes the shape rule, "bend" adds a note.
 BEND_RULE_MIN_DEG = 5.0
+MATCH_RULES = ("auto", "bend", "shape")
 
 # The shape rule follows the print until its distance to the design has grown this much
 # (relative) past the least one.
@@ -422,7 +423,7 @@ def _volume_ratios(mesh, X, states):
 def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thickness=1.0,
                    refine=0, ratio=None, control="pressure", max_volume_ratio=3.0,
                    compare_design=True, progress=None, design_dir=None, match=True,
-                   match_rule="bend"):
+                   match_rule="auto"):
     """The whole `jaxmorph verify` run. Pressures in kPa here (the CLI's unit), MPa inside.
 
     **Arguments:** `pattern_dir`; `out_dir`; `pressure_kpa` final pressure (default `None`:
@@ -437,9 +438,10 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     past `pressure_kpa`, through the print's pressure maximum, and stops once the print is bent
     that far): `summary["matched"]`, `matched.vtu`, and both bend
     curves against the load normalised by each one's matched load in `bend_normalised.png`;
-    `match_rule` `"bend"` (that rule) or `"shape"` (the print's state closest to the design's
+    `match_rule` `"bend"` (that rule), `"shape"` (the print's state closest to the design's
     shape, least RMS: for designs whose tip does not turn, e.g. the S; volume control goes on
-    until the distance has grown `SHAPE_RISE` past its least value, `ShapeStop`).
+    until the distance has grown `SHAPE_RISE` past its least value, `ShapeStop`) or `"auto"`
+    (default: `"bend"` unless the design's tip turns less than `BEND_RULE_MIN_DEG`).
     **Returns:** the summary dict (also written to `summary.json`).
     """
     t0 = time.perf_counter()
@@ -451,8 +453,9 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         raise ValueError(f"refine must be an integer ≥ 0, got {refine!r}")
     if ratio is not None and not ratio > 0:
         raise ValueError(f"ratio must be > 0, got {ratio}")
-    if match_rule not in ("bend", "shape"):
-        raise ValueError(f"match_rule must be 'bend' or 'shape', got {match_rule!r}")
+    if match_rule not in MATCH_RULES:
+        raise ValueError(f"match_rule must be one of {', '.join(map(repr, MATCH_RULES))}, "
+                         f"got {match_rule!r}")
     check_output_dir(out_dir)  # before any work
     mesh, U, phase, fibre, meta = read_pattern(pattern_dir)
     level = (meta.get("threshold") or {}).get("level")
@@ -484,6 +487,12 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                      "geometry; --pressure to choose)")
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
     stopped = None
+    if match_rule == "auto":
+        match_rule = ("shape" if target is not None and abs(target.bend_deg) < BEND_RULE_MIN_DEG
+                      else "bend")
+        if match_rule == "shape" and progress is not None:
+            progress(f"the design's tip turns only {target.bend_deg:.2f}° (an S?): matching the "
+                     "closest shape (match_rule 'shape'), not the bend")
     until_bend, until = (None if target is None or match_rule != "bend" else target[3]), None
     if target is not None and match_rule == "shape":
         until = ShapeStop(design_on_print(np.asarray(mesh.points), target.X, target.x,
@@ -491,8 +500,8 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     if (target is not None and match_rule == "bend" and abs(target.bend_deg) < BEND_RULE_MIN_DEG
             and progress is not None):
         progress(f"the design's tip turns only {target.bend_deg:.2f}° (an S?): the bend rule "
-                 "has no load to find; match_rule='shape' (--match-rule shape) compares the "
-                 "closest shape")
+                 "has no load to find; match_rule='shape' (--match-rule shape or auto) compares "
+                 "the closest shape")
     try:
         ps, states, bend, model, params = inflate_pattern(
             mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control=control,
@@ -604,8 +613,8 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, ru
     from ._match import match_design
 
     dX, dx, dtri, dbend, dp, dt, dmesh, dfibre, dmaterial = target
-    m = match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps, vol,
-                     dX, dx, dtri, dbend, rule=rule)
+    xs = np.stack([np.asarray(s.x) for s in states])
+    m = match_design(X, xs, bend, 1e3 * ps, vol, dX, dx, dtri, dbend, rule=rule)
     L = float(np.ptp(dX, axis=0).max())
     write_mesh(out / "matched.vtu", mesh, points=m.x, cell_data={"phase": phase},
                point_data={"displacement": m.x - X, "distance_to_design": m.distance,
@@ -620,6 +629,11 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, ru
           f"S8 bend vs load / matched load: {Path(pattern_dir).name}",
           xlabel="load / matched load", scale=1.0)
     s = m.summary(L)
+    if rule == "bend":  # the path's state closest to the design's shape too (on the same path)
+        c = match_design(X, xs, bend, 1e3 * ps, vol, dX, dx, dtri, dbend, rule="shape")
+        s["closest_shape"] = {k: c.summary(L)[k] for k in (
+            "reached", "load_kPa", "volume_ratio", "bend_deg", "rms_mm", "max_mm",
+            "rms_over_length")}
     s.update({"design_pressure_kPa": dp, "design_thickness_mm": dt, "tube_length_mm": L,
               "design_curve": {"load_fraction": fd.tolist(),
                                "bend_deg": np.asarray(dbends).tolist()}})
