@@ -128,7 +128,8 @@ def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
     ps, states, bend, _, _ = verify.inflate_pattern(m, phase, [1.5e-3, 3e-3], thickness=1.0)
     assert ps[-1] == pytest.approx(3e-3) and bend[-1] > 1.0  # it bends: the match is not trivial
     target = (X, np.asarray(states[-1].x), np.asarray(m.triangles), float(bend[-1]), 3.0, 1.0)
-    mt = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=6.0, steps=6)
+    mt = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=6.0, steps=6,
+                             rule="bend")
     assert mt.reached and not mt.past_pressure_maximum
     assert mt.bend_deg == pytest.approx(bend[-1], rel=1e-9)
     assert mt.load_kPa == pytest.approx(3.0, rel=0.02), mt.load_kPa
@@ -136,7 +137,8 @@ def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
     assert 0.3 < mt.path_stiffness_ratio <= 1.0  # well below this tube's pressure maximum
     # with a design to match, the requested pressure only sizes the first step: asked for
     # 1.5 kPa, volume control goes on to the design's bend (3 kPa) instead of stopping there
-    low = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=1.5, steps=3)
+    low = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=1.5, steps=3,
+                              rule="bend")
     assert low.reached and low.load_kPa == pytest.approx(3.0, rel=0.02), low.load_kPa
     # the shape rule on the same print: volume control stops once the distance to the design
     # has grown past its least value (ShapeStop); the closest shape is the 3 kPa state again
@@ -151,6 +153,13 @@ def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
     assert sh.reached and sh.rule == "shape" and sh.summary(24.0)["rule"].startswith("closest")
     assert sh.load_kPa == pytest.approx(3.0, rel=0.02), sh.load_kPa
     assert sh.rms_mm <= mt.rms_mm * (1 + 1e-9) + 1e-12  # the least-RMS blend: never worse
+    # matched_load (refine's load) under the same rule: the default (auto) picks it, this
+    # design's tip turning less than BEND_RULE_MIN_DEG
+    assert bend[-1] < verify.BEND_RULE_MIN_DEG and mt.rule == "bend"
+    ms = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=2.0, steps=2)
+    assert ms.rule == "shape" and ms.reached and ms.load_kPa == pytest.approx(3.0, rel=0.02)
+    with pytest.raises(ValueError, match="match_rule must be one of"):
+        verify.matched_load(m, phase, target, rule="closest")
     # refine's load: a given pressure as it is; no design recorded: the geometry's default
     meta = {"design": {"directory": None}}
     assert refine.verification_load(m, phase, meta, pressure_kpa=3.0) == {

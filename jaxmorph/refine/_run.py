@@ -40,7 +40,8 @@ from ..mesh import TriMesh, node_normals
 from ..turing import (RDResult, TuringModel, gershgorin_bound, model_from_metadata,
                       simulate, steady_residual, surface_operator, threshold, write_pattern)
 from ..turing import padded_layout, pattern_from_state
-from ..verify import default_pressure_kpa, matched_load, pattern_design, read_pattern, two_phase
+from ..verify import (BEND_RULE_MIN_DEG, default_pressure_kpa, matched_load, pattern_design,
+                      read_pattern, two_phase)
 from ._forward import PatternForward, padded_stiffness, relaxed, value_and_grad
 
 REFINE_FILE = "refine.json"
@@ -295,13 +296,18 @@ def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF
         say(f"no design to match (the pattern names none that still exists): refining at "
             f"{p:.3g} kPa, mu_soft t / R of the geometry (--pressure to choose)")
         return {"pressure_kPa": p, "source": "geometry"}
-    say(f"finding the print's matched load (volume control until it bends "
-        f"{target[3]:.2f}° as the design does at {target[4]:g} kPa)")
+    if abs(float(target[3])) < BEND_RULE_MIN_DEG:
+        say(f"finding the print's state closest to the design's shape (its tip turns only "
+            f"{target[3]:.2f}° at {target[4]:g} kPa: the shape rule)")
+    else:
+        say(f"finding the print's matched load (volume control until it bends "
+            f"{target[3]:.2f}° as the design does at {target[4]:g} kPa)")
     m = matched_load(mesh, phase, target, thickness=thickness, stiff=stiff, soft=soft,
                      progress=lambda s: say(f"  {s}"))
     L = float(np.ptp(np.asarray(target[0]), axis=0).max())
     if m.past_pressure_maximum:
-        what = (f"bends as far as the design ({m.design_bend_deg:.2f}°) only" if m.reached else
+        what = ("comes closest to the design's shape only" if m.rule == "shape" else
+                f"bends as far as the design ({m.design_bend_deg:.2f}°) only" if m.reached else
                 f"never bends as far as the design ({m.design_bend_deg:.2f}°); its largest bend, "
                 f"{m.bend_deg:.2f}°, lies")
         raise ValueError(f"the print {what} past its pressure maximum (at {m.load_kPa:.3g} kPa, "
@@ -319,6 +325,9 @@ def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF
     if m.reached:
         say(f"matched load {m.load_kPa:.3g} kPa (V/V0 = {m.volume_ratio:.3f}): print vs design "
             f"RMS {m.rms_mm:.3f} mm there")
+    elif m.rule == "shape":
+        say(f"the print came ever closer to the design's shape up to the end of its path: "
+            f"refining at its last state, {m.load_kPa:.3g} kPa (RMS {m.rms_mm:.3f} mm)")
     else:
         say(f"the print never bends as far as the design (at most {m.bend_deg:.2f}° of "
             f"{m.design_bend_deg:.2f}°): refining at the load of its largest bend, "

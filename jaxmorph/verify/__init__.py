@@ -25,8 +25,8 @@ from ._control import VolumePath, cavity_volume, inflate_arclength, inflate_volu
 from ..tube import bend_angle, section_normal  # the one definition (jaxmorph.tube)
 from ._geometry import octant_model, sphere_octant, tube_octant
 from ._match import Match
-from ._pipeline import (SHAPE_RISE, DesignShape, InflationStopped, ShapeStop,
-                        default_pressure_kpa, design_shapes, inflate_pattern, matched_load,
+from ._pipeline import (BEND_RULE_MIN_DEG, SHAPE_RISE, DesignShape, InflationStopped,
+                        ShapeStop, default_pressure_kpa, design_shapes, inflate_pattern, matched_load,
                         pattern_design, read_design_shape, read_pattern, refine_pattern,
                         verify_pattern)
 from ._material import NeoHookeanShell, modulus_ratio_materials, two_phase
@@ -36,5 +36,5 @@ __all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "VolumePat
            "section_normal", "sphere_octant", "tube_octant", "octant_model", "membrane_sphere",
            "membrane_tube", "closed_tube_axial_stretch", "read_pattern", "refine_pattern",
            "inflate_pattern", "default_pressure_kpa", "design_shapes", "verify_pattern", "Match",
-           "matched_load", "ShapeStop", "SHAPE_RISE", "InflationStopped", "pattern_design",
+           "matched_load", "ShapeStop", "SHAPE_RISE", "BEND_RULE_MIN_DEG", "InflationStopped", "pattern_design",
            "read_design_shape", "DesignShape"]

@@ -385,16 +385,17 @@ def default_pressure_kpa(mesh, thickness, soft) -> float:
 
 def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
                  soft=materials.SOFT, pressure_kpa=None, steps=8, max_volume_ratio=3.0,
-                 progress=None):
+                 progress=None, rule="auto"):
     """The print's **matched load** alone (the rule of `verify_pattern`'s matched comparison,
     `jaxmorph.verify._match`): the two-material tube `mesh`, `phase` `(M,)` followed by volume
     control (through pressure maxima) until it bends as far as the design `target`
     (`read_design_shape` / `pattern_design`), at any pressure (first step `pressure_kpa /
     steps`, `pressure_kpa` by default twice `default_pressure_kpa` of the geometry), at most to
     `max_volume_ratio · V₀`; past a fold of the volume by arc length, until the bend falls
-    `BEND_DROP_DEG` below its largest value (`inflate_pattern`). **Returns** the `Match`
-    (`load_kPa`, `reached` — if not, the print's largest bend is compared —,
-    `past_pressure_maximum`, the shapes and distances)."""
+    `BEND_DROP_DEG` below its largest value (`inflate_pattern`). `rule` as `verify_pattern`'s
+    `match_rule` (auto: the shape rule when the design's tip turns less than
+    `BEND_RULE_MIN_DEG`). **Returns** the `Match` (`load_kPa`, `reached` — if not, the
+    print's largest bend is compared —, `past_pressure_maximum`, the shapes and distances)."""
     from ._match import match_design
 
     if pressure_kpa is None:
@@ -403,14 +404,29 @@ def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
         raise ValueError(f"pressure_kpa must be > 0, got {pressure_kpa!r}")
     if int(steps) != steps or steps < 1:
         raise ValueError(f"steps must be an integer ≥ 1, got {steps!r}")
+    rule = _resolved_rule(rule, target[3])
+    dX, dx, dtri, dbend = target[:4]
     pressures = np.arange(1, int(steps) + 1) / steps * pressure_kpa * 1e-3
+    stop = (ShapeStop(design_on_print(np.asarray(mesh.points), dX, dx, dtri))
+            if rule == "shape" else None)
     ps, states, bend, _, params = inflate_pattern(
         mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control="volume",
-        max_volume_ratio=max_volume_ratio, progress=progress, until_bend_deg=target[3])
+        max_volume_ratio=max_volume_ratio, progress=progress,
+        until_bend_deg=target[3] if rule == "bend" else None, until=stop)
     X = np.asarray(params.X)
-    dX, dx, dtri, dbend = target[:4]
     return match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps,
-                        _volume_ratios(mesh, X, states), dX, dx, dtri, dbend)
+                        _volume_ratios(mesh, X, states), dX, dx, dtri, dbend, rule=rule)
+
+
+def _resolved_rule(rule, design_bend_deg):
+    """`"bend"` or `"shape"` for a `match_rule` (`MATCH_RULES`; "auto": the shape rule when the
+    design's tip turns less than `BEND_RULE_MIN_DEG`)."""
+    if rule not in MATCH_RULES:
+        raise ValueError(f"match_rule must be one of {', '.join(map(repr, MATCH_RULES))}, "
+                         f"got {rule!r}")
+    if rule == "auto":
+        return "shape" if abs(float(design_bend_deg)) < BEND_RULE_MIN_DEG else "bend"
+    return rule
 
 
 def _volume_ratios(mesh, X, states):
@@ -453,9 +469,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         raise ValueError(f"refine must be an integer ≥ 0, got {refine!r}")
     if ratio is not None and not ratio > 0:
         raise ValueError(f"ratio must be > 0, got {ratio}")
-    if match_rule not in MATCH_RULES:
-        raise ValueError(f"match_rule must be one of {', '.join(map(repr, MATCH_RULES))}, "
-                         f"got {match_rule!r}")
+    _resolved_rule(match_rule, 90.0)  # refuses a bad rule before any work
     check_output_dir(out_dir)  # before any work
     mesh, U, phase, fibre, meta = read_pattern(pattern_dir)
     level = (meta.get("threshold") or {}).get("level")
@@ -488,8 +502,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
     stopped = None
     if match_rule == "auto":
-        match_rule = ("shape" if target is not None and abs(target.bend_deg) < BEND_RULE_MIN_DEG
-                      else "bend")
+        match_rule = _resolved_rule("auto", 90.0 if target is None else target.bend_deg)
         if match_rule == "shape" and progress is not None:
             progress(f"the design's tip turns only {target.bend_deg:.2f}° (an S?): matching the "
                      "closest shape (match_rule 'shape'), not the bend")
