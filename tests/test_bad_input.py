@@ -561,6 +561,24 @@ def test_bad_meshes_are_refused_by_the_api_naming_entities(base, tmp_path):
         io.load_bundle(two_d / "design.npz")
 
 
+@pytest.mark.parametrize("edit,fragment", [
+    (_nan_node, "non-finite coordinates at nodes [3]"),
+    (lambda p, q: (p, q[:, ::-1]), "inward normals"),
+    (_out_of_range, "triangles [5] reference nodes outside"),
+    (_non_manifold, "non-manifold: edges"),
+    (_duplicate_node, "duplicate nodes: nodes")])
+def test_verify_refuses_every_bad_pattern_mesh_naming_it(base, tmp_path, capsys, edit, fragment):
+    """`jaxmorph verify` on a pattern.npz whose mesh fails a check: exit 1, one line naming
+    the file, the check and the entities, before any inflation (issue 16 item 2; `pattern` is
+    covered by the README table)."""
+    d = _bad_bundle(base, tmp_path, edit, "pattern.npz")
+    t0 = time.perf_counter()
+    assert cli_main(["--no-cache", "verify", str(d), "-o", str(tmp_path / "v")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "pattern.npz" in err and fragment in err, err
+    assert time.perf_counter() - t0 < 5.0 and not (tmp_path / "v").exists()
+
+
 def test_validation_before_work_api():
     with pytest.raises(ValueError, match=r"objective\.target: 'positions', position 1: non-finite coordinate"):
         design.builtin_problem("c-shape", overrides={"objective": {
