@@ -76,25 +76,25 @@ def composite():
     return materials.rule_of_mixtures()
 
 
-# Seconds per file (its tests' durations summed, a full `make test` on the idle 2-core box,
-# 2026-12-20, session 11). `make test` runs `--dist loadfile --no-loadscope-reorder`, so the two
-# workers take whole files in the order below (longest first: the files that start last are
+# Seconds per file (its tests' durations summed, a full `make test` of a fresh clone with
+# `--durations=0`, 2026-12-20, session 12, the box under load: relative weights). `make test`
+# runs `--dist loadfile --no-loadscope-reorder`, so the two workers take whole files in the order below (longest first: the files that start last are
 # short, and the workers end together; xdist's default order, most tests first, put e.g. the
 # 39 quick tests of test_bad_input before the 7 of test_refine), and `--part K/N` deals the
 # files into N parts of nearly equal total time (longest processing time first, each file to
 # the part with the least so far; dealing them out in turn left part 1 with 880 s of the
 # suite's 1 480). Files not named weigh `UNKNOWN_SECONDS`, after these.
 FILE_SECONDS = {
-    "test_design.py": 263, "test_sensitivity.py": 151, "test_element.py": 100,
-    "test_refine.py": 84, "test_mitc3plus.py": 74, "test_mitc3plus_validation.py": 63,
-    "test_bad_input.py": 61, "test_notebooks.py": 55, "test_verify.py": 52, "test_run.py": 50,
-    "test_shell_validation.py": 49, "test_shell.py": 48, "test_turing_model.py": 47,
-    "test_sweep.py": 43, "test_turing_pattern.py": 42, "test_optim_driver.py": 37,
-    "test_newton.py": 32, "test_mma.py": 23, "test_match.py": 23, "test_turing_cli.py": 18,
-    "test_turing_diffrax.py": 14, "test_compile.py": 14, "test_verify_cli.py": 13,
-    "test_newton_check.py": 13, "test_shape_objectives.py": 11, "test_gcmma.py": 11,
-    "test_mesh.py": 9, "test_checkpoint.py": 9, "test_materials.py": 8, "test_linalg.py": 7,
-    "test_orientation.py": 6, "test_export.py": 6, "test_io.py": 5, "test_tube.py": 4}
+    "test_design.py": 193, "test_sensitivity.py": 138, "test_refine.py": 107,
+    "test_element.py": 85, "test_mitc3plus_validation.py": 70, "test_mitc3plus.py": 67,
+    "test_verify.py": 63, "test_bad_input.py": 59, "test_shell_validation.py": 56,
+    "test_run.py": 55, "test_notebooks.py": 54, "test_sweep.py": 53, "test_turing_model.py": 50,
+    "test_shell.py": 48, "test_turing_pattern.py": 45, "test_optim_driver.py": 43,
+    "test_newton.py": 37, "test_match.py": 36, "test_mma.py": 26, "test_turing_cli.py": 24,
+    "test_gcmma.py": 21, "test_turing_diffrax.py": 20, "test_verify_cli.py": 18,
+    "test_compile.py": 18, "test_shape_objectives.py": 13, "test_newton_check.py": 13,
+    "test_materials.py": 11, "test_checkpoint.py": 11, "test_mesh.py": 10, "test_linalg.py": 9,
+    "test_io.py": 6, "test_export.py": 6, "test_orientation.py": 5, "test_tube.py": 4}
 UNKNOWN_SECONDS = 5
 
 
