@@ -78,9 +78,10 @@ def composite():
 
 # Seconds per file (its tests' durations summed, a full `make test` of a fresh clone with
 # `--durations=0`, 2026-12-20, session 12, the box under load: relative weights). `make test`
-# runs `--dist loadfile --no-loadscope-reorder`, so the two workers take whole files in the order below (longest first: the files that start last are
-# short, and the workers end together; xdist's default order, most tests first, put e.g. the
-# 39 quick tests of test_bad_input before the 7 of test_refine), and `--part K/N` deals the
+# runs `--dist loadfile --no-loadscope-reorder`, so the two workers take whole files in the
+# order below (longest first: the files that start last are short, and the workers end
+# together; xdist's default order, most tests first, put e.g. the 39 quick tests of
+# test_bad_input before the 7 of test_refine), and `--part K/N` deals the
 # files into N parts of nearly equal total time (longest processing time first, each file to
 # the part with the least so far; dealing them out in turn left part 1 with 880 s of the
 # suite's 1 480). Files not named weigh `UNKNOWN_SECONDS`, after these.
