@@ -89,7 +89,7 @@ def closest_shape(xs, design_x):
     n, P = xs.shape[0], xs.shape[1]
     rms = np.sqrt(((xs - dx) ** 2).sum(-1).mean(-1))
     j = int(np.argmin(rms))
-    best = (j, 0.0, float(rms[j])) if j < n - 1 else (n - 1, 0.0, float(rms[j]))
+    best = (j, 0.0, float(rms[j]))
     for k in (j - 1, j):
         if k < 0 or k + 1 >= n:
             continue
@@ -107,9 +107,10 @@ RULES = {"bend": "bend angle (S8)", "shape": "closest shape (least RMS)"}
 
 @dataclasses.dataclass
 class Match:
-    """The print at the design's bend angle. `reached` (False: the print's path never bends
-    as far; the other fields then describe its closest state, the one of largest bend — past
-    a limit point the bend can fall again); `load_kPa` and
+    """The print at its matched load, by `rule` (`"bend"`: the design's bend angle; `"shape"`:
+    the state closest to the design's shape). `reached` (False: the print's path never bends
+    as far — the other fields then describe its state of largest bend; past a limit point the
+    bend can fall again — or, by shape, comes closest at its last state); `load_kPa` and
     `volume_ratio` there (interpolated); `bend_deg` (the print's, = `design_bend_deg` when
     reached); `rms_mm`, `max_mm` the pointwise distance between the two surfaces; `x` `(P, 3)`
     the print's matched shape; `distance` `(P,)` per print node; `design_x` `(P, 3)` the
