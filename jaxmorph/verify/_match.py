@@ -158,7 +158,7 @@ def design_on_print(X, design_X, design_x, design_triangles):
 
 
 def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, design_triangles,
-                 design_bend_deg, rule="bend") -> Match:
+                 design_bend_deg, rule="bend", design_on=None) -> Match:
     """Compare the print's path with the design's shape at the matched load (module notes).
 
     **Arguments:** `X` `(P, 3)` print reference nodes; `xs` `(n, P, 3)` its converged states
@@ -169,7 +169,8 @@ def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, desig
     `reached` False when it never bends that far) or `"shape"` (the blend of consecutive states
     closest to the design's shape, `closest_shape`: for designs whose tip does not turn, an S;
     `reached` False when the closest is the path's last state — the path may not have gone
-    far enough).
+    far enough); `design_on` `(P, 3)` the design at the print's nodes when already located
+    (`design_on_print`; computed here when None).
     """
     xs = np.asarray(xs, float)
     if xs.ndim != 3 or len(xs) != len(bends) or len(xs) == 0:
@@ -177,7 +178,8 @@ def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, desig
     if rule not in RULES:
         raise ValueError(f"match_design: rule must be one of {', '.join(map(repr, RULES))}, "
                          f"got {rule!r}")
-    dx = design_on_print(X, design_X, design_x, design_triangles)
+    dx = (design_on_print(X, design_X, design_x, design_triangles) if design_on is None
+          else np.asarray(design_on, float))
     lerp = lambda v, k, t: (1 - t) * v[k] + t * v[min(k + 1, len(v) - 1)]  # noqa: E731
     if rule == "shape":
         k, t, _ = closest_shape(xs, dx)

@@ -407,15 +407,16 @@ def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
     rule = _resolved_rule(rule, target[3])
     dX, dx, dtri, dbend = target[:4]
     pressures = np.arange(1, int(steps) + 1) / steps * pressure_kpa * 1e-3
-    stop = (ShapeStop(design_on_print(np.asarray(mesh.points), dX, dx, dtri))
-            if rule == "shape" else None)
+    on = design_on_print(np.asarray(mesh.points), dX, dx, dtri)
+    stop = ShapeStop(on) if rule == "shape" else None
     ps, states, bend, _, params = inflate_pattern(
         mesh, phase, pressures, thickness=thickness, stiff=stiff, soft=soft, control="volume",
         max_volume_ratio=max_volume_ratio, progress=progress,
         until_bend_deg=target[3] if rule == "bend" else None, until=stop)
     X = np.asarray(params.X)
     return match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps,
-                        _volume_ratios(mesh, X, states), dX, dx, dtri, dbend, rule=rule)
+                        _volume_ratios(mesh, X, states), dX, dx, dtri, dbend, rule=rule,
+                        design_on=on)
 
 
 def _resolved_rule(rule, design_bend_deg):
@@ -469,7 +470,9 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         raise ValueError(f"refine must be an integer ≥ 0, got {refine!r}")
     if ratio is not None and not ratio > 0:
         raise ValueError(f"ratio must be > 0, got {ratio}")
-    _resolved_rule(match_rule, 90.0)  # refuses a bad rule before any work
+    if match_rule not in MATCH_RULES:  # before any work
+        raise ValueError(f"match_rule must be one of {', '.join(map(repr, MATCH_RULES))}, "
+                         f"got {match_rule!r}")
     check_output_dir(out_dir)  # before any work
     mesh, U, phase, fibre, meta = read_pattern(pattern_dir)
     level = (meta.get("threshold") or {}).get("level")
@@ -502,14 +505,16 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
     pressures = np.linspace(1.0, float(steps), int(steps)) / steps * pressure_kpa * 1e-3
     stopped = None
     if match_rule == "auto":
-        match_rule = _resolved_rule("auto", 90.0 if target is None else target.bend_deg)
+        match_rule = "bend" if target is None else _resolved_rule("auto", target.bend_deg)
         if match_rule == "shape" and progress is not None:
             progress(f"the design's tip turns only {target.bend_deg:.2f}° (an S?): matching the "
                      "closest shape (match_rule 'shape'), not the bend")
     until_bend, until = (None if target is None or match_rule != "bend" else target[3]), None
+    # the design at the print's nodes, located once (the stop rule and the comparison use it)
+    design_on = (None if target is None else
+                 design_on_print(np.asarray(mesh.points), target.X, target.x, target.triangles))
     if target is not None and match_rule == "shape":
-        until = ShapeStop(design_on_print(np.asarray(mesh.points), target.X, target.x,
-                                          target.triangles))
+        until = ShapeStop(design_on)
     if (target is not None and match_rule == "bend" and abs(target.bend_deg) < BEND_RULE_MIN_DEG
             and progress is not None):
         progress(f"the design's tip turns only {target.bend_deg:.2f}° (an S?): the bend rule "
@@ -573,7 +578,7 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
                         "shape_rms_over_length": float(cols["shape_rms_mm"][n - 1] / L)})
     if target is not None:
         summary["matched"] = _matched(out, mesh, phase, X, states, bend, ps, vol, target,
-                                      pattern_dir, match_rule)
+                                      pattern_dir, match_rule, design_on)
         if match_rule == "bend" and abs(target.bend_deg) < BEND_RULE_MIN_DEG:
             summary["matched"]["note"] = (
                 f"the design's tip turns only {target.bend_deg:.2f}°: the bend rule is "
@@ -621,13 +626,14 @@ def bend_peak(X, triangles, states, bend, ps, vol) -> dict:
     return out
 
 
-def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, rule="bend"):
+def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, rule, design_on):
     """The matched-load comparison (`_match.match_design`), its files and summary."""
     from ._match import match_design
 
     dX, dx, dtri, dbend, dp, dt, dmesh, dfibre, dmaterial = target
     xs = np.stack([np.asarray(s.x) for s in states])
-    m = match_design(X, xs, bend, 1e3 * ps, vol, dX, dx, dtri, dbend, rule=rule)
+    m = match_design(X, xs, bend, 1e3 * ps, vol, dX, dx, dtri, dbend, rule=rule,
+                     design_on=design_on)
     L = float(np.ptp(dX, axis=0).max())
     write_mesh(out / "matched.vtu", mesh, points=m.x, cell_data={"phase": phase},
                point_data={"displacement": m.x - X, "distance_to_design": m.distance,
@@ -643,7 +649,8 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, ru
           xlabel="load / matched load", scale=1.0)
     s = m.summary(L)
     if rule == "bend":  # the path's state closest to the design's shape too (on the same path)
-        c = match_design(X, xs, bend, 1e3 * ps, vol, dX, dx, dtri, dbend, rule="shape")
+        c = match_design(X, xs, bend, 1e3 * ps, vol, dX, dx, dtri, dbend, rule="shape",
+                         design_on=design_on)
         s["closest_shape"] = {k: c.summary(L)[k] for k in (
             "reached", "load_kPa", "volume_ratio", "bend_deg", "rms_mm", "max_mm",
             "rms_over_length")}
