@@ -439,13 +439,19 @@ def test_interrupt_inside_a_callback_is_recognised(capsys, monkeypatch, tmp_path
     assert not _is_interrupt(quoted)
     # and a failed equilibrium inside the optimiser's callback is a solve failure (saved state,
     # one line), not an unexplained multi-line error
-    from jaxmorph.design._run import _first_line, _is_solve_failure
+    from jaxmorph._interrupt import first_line as _first_line, is_solve_failure as _is_solve_failure
 
     solve = ValueError("INTERNAL: CpuCallback error calling callback: Traceback (most recent "
                        "call last):\n  File \"x.py\", line 1, in f\n"
                        "equinox.EquinoxRuntimeError: Newton: no convergence at load 0.5")
     assert _is_solve_failure(solve) and not _is_solve_failure(ValueError("bad field"))
     assert _first_line(solve) == "Newton: no convergence at load 0.5"
+    # an error raised in a compiled program: Equinox's stack note first, the message after it
+    jitted = ValueError("INTERNAL: CpuCallback error calling callback: Traceback:\n"
+                        "EquinoxRuntimeError: Above is the stack outside of JIT. Below is the "
+                        "stack inside of JIT:\n  File \"x.py\", line 1, in f\n"
+                        "equinox.EquinoxRuntimeError: volume_equilibrium: no convergence")
+    assert _first_line(jitted) == "volume_equilibrium: no convergence"
 
     def boom(*a, **k):
         raise e

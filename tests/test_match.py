@@ -158,21 +158,26 @@ def test_matched_load_recovers_the_load_of_a_print_matching_itself(tubes):
     assert bend[-1] < verify.BEND_RULE_MIN_DEG and mt.rule == "bend"
     ms = verify.matched_load(m, phase, target, thickness=1.0, pressure_kpa=2.0, steps=2)
     assert ms.rule == "shape" and ms.reached and ms.load_kPa == pytest.approx(3.0, rel=0.02)
+    # the converged path state nearest the match comes with it (refinement starts there)
+    assert ms.state.x.shape == (m.n_nodes, 3) and not ms.past_volume_fold
+    assert ms.state_pressure_kPa == pytest.approx(ms.load_kPa, rel=0.5)
     with pytest.raises(ValueError, match="match_rule must be one of"):
         verify.matched_load(m, phase, target, rule="closest")
     # refine's load: a given pressure as it is; no design recorded: the geometry's default
     meta = {"design": {"directory": None}}
     assert refine.verification_load(m, phase, meta, pressure_kpa=3.0) == {
-        "pressure_kPa": 3.0, "source": "given"}
+        "pressure_kPa": 3.0, "source": "given", "control": "pressure"}
     geo = refine.verification_load(m, phase, meta, thickness=0.5)
     assert geo["source"] == "geometry"
     assert geo["pressure_kPa"] == pytest.approx(
         verify.default_pressure_kpa(m, 0.5, materials.SOFT))
 
 
-def test_refine_refuses_a_matched_load_near_the_pressure_maximum(tubes, monkeypatch):
-    """Pressure-controlled refinement is refused where the print's pressure–volume path has gone
-    flat (slope below `refine.LIMIT_POINT_SLOPE` of its initial value) or past its maximum."""
+def test_refine_holds_the_volume_of_a_matched_load_near_the_pressure_maximum(tubes, monkeypatch):
+    """Where the print's pressure–volume path has gone flat (slope below
+    `refine.LIMIT_POINT_SLOPE` of its initial value) or past its maximum, refinement holds the
+    matched state's cavity volume (`control="auto"`), and refuses with `control="pressure"`;
+    past a fold of the volume it refuses under either control."""
     from jaxmorph import refine, verify
     from jaxmorph.refine import _run
 
@@ -180,28 +185,41 @@ def test_refine_refuses_a_matched_load_near_the_pressure_maximum(tubes, monkeypa
     meta = {"design": {"directory": "somewhere"}}
     X = np.asarray(m.points)
     monkeypatch.setattr(_run, "pattern_design", lambda meta: (X, X, m.triangles, 20.0, 60.0))
+    load = lambda **k: refine.verification_load(m, np.zeros(m.n_elements, int), meta, **k)  # noqa: E731
 
-    def fake(ratio, past=False):
+    def fake(ratio, past=False, fold=False):
         return lambda *a, **k: verify.Match(True, 7.28, 1.63, 20.0, 20.0, 1.0, 2.0, X, X[:, 0],
-                                             X, past, ratio)
+                                             X, past, ratio, past_volume_fold=fold)
 
     monkeypatch.setattr(_run, "matched_load", fake(0.09))
     with pytest.raises(ValueError, match=r"flat top of its pressure–volume path \(dp/dV there "
                        r"is 9 % of its initial value"):
-        refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+        load(control="pressure")
+    lines = []
+    held = load(progress=lines.append)
+    assert held["control"] == "volume" and held["volume_ratio"] == 1.63
+    assert "holding its cavity volume V/V0 = 1.630 (dp/dV there is 9 %" in lines[-1]
     monkeypatch.setattr(_run, "matched_load", fake(0.5, past=True))
     with pytest.raises(ValueError, match="only past its pressure maximum"):
-        refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+        load(control="pressure")
+    assert load()["control"] == "volume"
     # never reached, its largest bend past the maximum: the message says which
     monkeypatch.setattr(_run, "matched_load", lambda *a, **k: verify.Match(
         False, 7.28, 1.63, 19.0, 20.0, 1.0, 2.0, X, X[:, 0], X, True, 0.5))
     with pytest.raises(ValueError, match=r"never bends as far as the design \(20.00°\); its "
                        r"largest bend, 19.00°, lies past its pressure maximum"):
-        refine.verification_load(m, np.zeros(m.n_elements, int), meta)
+        load(control="pressure")
+    monkeypatch.setattr(_run, "matched_load", fake(0.5, past=True, fold=True))
+    for control in ("auto", "volume", "pressure"):
+        with pytest.raises(ValueError, match="past a fold of its cavity volume"):
+            load(control=control)
     monkeypatch.setattr(_run, "matched_load", fake(0.5))
-    load = refine.verification_load(m, np.zeros(m.n_elements, int), meta)
-    assert load["source"] == "matched" and load["pressure_kPa"] == 7.28
-    assert load["matched"]["path_stiffness_ratio"] == 0.5
+    held = load()
+    assert held["source"] == "matched" and held["pressure_kPa"] == 7.28
+    assert held["control"] == "pressure" and held["matched"]["path_stiffness_ratio"] == 0.5
+    assert load(control="volume")["control"] == "volume"
+    with pytest.raises(ValueError, match="control must be one of"):
+        load(control="arc")
 
 
 def test_bend_peak_says_where_the_path_passed_its_largest_bend(tubes):

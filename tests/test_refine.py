@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmorph import design, materials, refine, turing as T, verify
+from jaxmorph import design, materials, refine, tube, turing as T, verify
 from jaxmorph.cli import main
 from jaxmorph.io import load_bundle
 from jaxmorph.testing import check_gradient
@@ -102,6 +102,32 @@ def test_end_to_end_gradient_matches_central_differences(forward):
     J = lambda v: refine.loss(fwd, v)[0]  # noqa: E731
     chk = check_gradient(J, z, grad=g, n_directions=2, steps=(1e-3, 1e-4, 1e-5))
     assert np.all(chk.best_error < 1e-4), chk.best_error
+
+
+def test_volume_controlled_forward_matches_pressure_control_and_its_gradient(forward):
+    """`build_forward(volume_ratio=)` (refinement near a pressure maximum): at the cavity volume
+    of the 2 kPa pressure-controlled print it finds that state and 2 kPa again, and its
+    end-to-end gradient (the bordered implicit VJP) matches central differences."""
+    fwd, m, phase = forward
+    tip = tube.tip_ring(m)
+    err, state = refine.printed_error(fwd, phase, tip)
+    X = jnp.asarray(m.points)
+    ratio = float(verify.cavity_volume(m.triangles, state.x) / verify.cavity_volume(m.triangles, X))
+    fv = refine.build_forward(m, fwd.x0[0], fwd.x0[1], fwd.fibre0, MODEL, fwd.objective,
+                              pressure=2e-3, t_relax=100.0, filter_radius=2.0, volume_ratio=ratio)
+    err_v, state_v = refine.printed_error(fv, phase, tip)
+    assert abs(err_v["pressure_kPa"] / 2.0 - 1) < 1e-9 and err["pressure_kPa"] == 2.0
+    assert float(jnp.max(jnp.abs(state_v.x - state.x))) < 1e-8
+    rng = np.random.default_rng(2)
+    z = jnp.asarray(rng.uniform(-0.2, 0.2, fv.n_nodes))
+    f, g, warm = refine.value_and_grad(fv, z, None)
+    assert len(warm) == 2  # (state, pressure): the next evaluation's warm start
+    chk = check_gradient(lambda v: refine.loss(fv, v)[0], z, grad=g, n_directions=2,
+                         steps=(1e-3, 1e-4, 1e-5))
+    assert np.all(chk.best_error < 1e-4), chk.best_error
+    with pytest.raises(ValueError, match="volume_ratio must be finite and > 1"):
+        refine.build_forward(m, fwd.x0[0], fwd.x0[1], fwd.fibre0, MODEL, fwd.objective,
+                             volume_ratio=0.9)
 
 
 def test_refine_cli_improves_the_smooth_objective_and_writes_a_pattern(pattern_dir, tmp_path):

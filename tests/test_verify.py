@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxmorph import materials, mesh, shell, verify
+from jaxmorph import materials, mesh, sensitivity, shell, verify
 from jaxmorph.materials._neohookean import from_mu_K, mu_K_to_E_nu
 
 MU, KAPPA = 1.0, 1000.0  # nearly incompressible (ν = 0.4995) for the incompressible references
@@ -166,6 +166,37 @@ def test_volume_path_handed_to_arc_length_stops_past_the_peak(sphere):
     np.testing.assert_allclose(np.array(ps) * R / (MU * H),
                                verify.membrane_sphere([_sphere_stretch(st.x) for st in states]),
                                rtol=5e-3)
+
+
+def test_volume_equilibrium_through_the_limit_point_and_its_pressure_gradient(sphere):
+    """`sensitivity.volume_equilibrium` (jitted bordered Newton, implicit VJP): at λ = 1.2 the
+    host driver's state and pressure (`inflate_volume`, other increments) to round-off; at
+    λ = 1.5, past the balloon's limit point (λ = 1.383), the membrane curve P̂ = 2(λ⁻¹ − λ⁻⁷)
+    within the volume-control test's 0.5 %. At a fixed volume the uniform sphere's shape does
+    not depend on the material and scaling μ and K by s scales the pressure by s: dp/ds = p,
+    which the bordered adjoint's pressure row must give."""
+    import equinox as eqx
+
+    m, model, params = sphere
+    state, p = sensitivity.volume_equilibrium(params, model, 1.2 ** 3)
+    host = verify.inflate_volume(model, params, [1.2 ** 3])
+    assert abs(float(p) / host.pressures[-1] - 1) < 1e-9
+    assert float(jnp.max(jnp.abs(state.x - host.states[-1].x))) < 1e-8 * R
+    _, p15 = sensitivity.volume_equilibrium(params, model, 1.5 ** 3)
+    assert abs(float(p15) * R / (MU * H) / verify.membrane_sphere(1.5) - 1) < 5e-3
+    _, p139 = sensitivity.volume_equilibrium(params, model, 1.39 ** 3)  # at the maximum
+    assert float(p15) < float(p139)  # past it: the pressure falls (same compiled solve)
+
+    def pressure(s):
+        law = verify.NeoHookeanShell(params.material.C10 * s, params.material.D1 / s)
+        q = eqx.tree_at(lambda q: q.material, params, law)
+        return sensitivity.volume_equilibrium(q, model, 1.5 ** 3)[1]
+
+    dp = jax.grad(pressure)(jnp.asarray(1.0))
+    assert abs(float(dp) / float(p15) - 1) < 1e-9
+    with pytest.raises(ValueError, match="closed=True"):
+        open_model = shell.ShellModel.build(m, [], closed=False)
+        sensitivity.volume_equilibrium(open_model.init_params(params.material, H), open_model, 1.1)
 
 
 def test_sphere_pressure_control(sphere):

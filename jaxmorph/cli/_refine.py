@@ -48,6 +48,9 @@ def register(sub):
                    help="pressure, kPa (default: the print's matched load, found by volume "
                    "control as in 'jaxmorph verify'; mu_soft t / R of the geometry when the "
                    "pattern's design directory no longer exists)")
+    p.add_argument("--control", choices=("auto", "pressure", "volume"), default="auto",
+                   help="how the matched load is held (default auto: its pressure, or its "
+                   "cavity volume where it lies near or past the print's pressure maximum)")
     p.add_argument("--thickness", type=float, default=1.0, help="wall thickness, mm (default 1)")
     p.add_argument("--ratio", type=float, default=None,
                    help="stiff/soft modulus ratio (default: the S7 presets, ≈ 60)")
@@ -73,9 +76,10 @@ def run(args):
                               ratio=args.ratio, iterations=args.iterations,
                               max_angle_deg=args.max_angle, move=args.move, method=args.method,
                               t_relax=args.t_relax, filter_radius=args.filter_radius,
-                              steady=not args.no_steady, resume=args.resume,
+                              steady=not args.no_steady, control=args.control,
+                              resume=args.resume,
                               progress=None if args.quiet else sys.stderr)
-    keys = ("case", "pressure_kPa", "pressure_source", "iterations", "evaluations", "before", "after", "after_steady",
-            "improvement_rms", "seconds")
+    keys = ("case", "pressure_kPa", "pressure_source", "control", "volume_ratio", "iterations",
+            "evaluations", "before", "after", "after_steady", "improvement_rms", "seconds")
     print(json.dumps({"output": args.output, **{k: s[k] for k in keys if k in s}}, indent=2))
     return 0

@@ -24,7 +24,6 @@ import hashlib
 import io as _stdio
 import json
 import platform
-import re
 import sys
 import time
 import warnings
@@ -37,7 +36,7 @@ import numpy as np
 
 from .. import io, linalg, materials, optim, shell, tube
 from .. import sensitivity as S
-from .._interrupt import is_interrupt
+from .._interrupt import SOLVE_ERRORS, first_line, is_interrupt, is_solve_failure
 from ._filter import helmholtz_filter
 from ._objectives import (CurveDistance, LengthChange, Scaled, SectionTangents, TipPosition,
                           TipTangent, WeightedSum)
@@ -382,7 +381,7 @@ class DesignEvaluator:
 
     def _tolerate(self, e):
         """Re-raise `e` unless it is a failed equilibrium that this run tolerates (GCMMA)."""
-        if not (self.tolerate_failures and type(e).__name__ in _SOLVE_ERRORS
+        if not (self.tolerate_failures and type(e).__name__ in SOLVE_ERRORS
                 and not is_interrupt(e)):
             raise e
         self.n_failed += 1
@@ -705,30 +704,6 @@ class DesignSolveError(ValueError):
     load path was saved (`failed_state.vtu`, `failed_state.npz`) and the message says where."""
 
 
-_SOLVE_ERRORS = ("EquinoxRuntimeError", "JaxRuntimeError", "XlaRuntimeError", "ConvergenceError")
-
-
-def _is_solve_failure(e) -> bool:
-    """A failed equilibrium: one of `_SOLVE_ERRORS`, raised directly or, from an evaluation
-    inside the optimiser's `jax.pure_callback`, wrapped in jax's "CpuCallback error" (a
-    ValueError in jax 0.12 whose text holds the original traceback)."""
-    if type(e).__name__ in _SOLVE_ERRORS:
-        return True
-    text = str(e)
-    return "CpuCallback error" in text and any(f"{n}:" in text for n in _SOLVE_ERRORS)
-
-
-def _first_line(e) -> str:
-    """The message of an error in one line: for a runtime error carrying a traceback text (as
-    Equinox's do), its `...Error: message` line, else the first line."""
-    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
-    for ln in lines:
-        hit = re.match(r"^[\w.]*Error: (.+)$", ln)
-        if hit:
-            return hit.group(1)
-    return lines[0] if lines else type(e).__name__
-
-
 def _raise_solve_failure(problem, ev, x, out, error):
     """Re-raise `error` from an evaluation of design `x` as a one-line `DesignSolveError` when it
     is a failed equilibrium (an interrupt or any other error is re-raised unchanged): the load
@@ -736,7 +711,7 @@ def _raise_solve_failure(problem, ev, x, out, error):
     to find the last converged load, whose state is written to `out/failed_state.vtu` (with
     displacements) and `out/failed_state.npz` (bundle: `x`, `displacement`, `a`; metadata:
     load factor, pressure, Newton's reason)."""
-    if is_interrupt(error) or not _is_solve_failure(error) or x is None:
+    if is_interrupt(error) or not is_solve_failure(error) or x is None:
         raise error
     P = float(problem.load["pressure_kpa"])
     nw = problem.newton
@@ -750,14 +725,14 @@ def _raise_solve_failure(problem, ev, x, out, error):
         except Exception as e2:  # noqa: BLE001
             raise DesignSolveError(
                 f"the shell equilibrium at load.pressure_kpa = {P:g} kPa did not converge "
-                f"({_first_line(error)}); following the load path again failed too "
-                f"({_first_line(e2)}), no state saved") from None
+                f"({first_line(error)}); following the load path again failed too "
+                f"({first_line(e2)}), no state saved") from None
     lam = float(res.load_factor)
     m = ev.built.mesh
     xs = np.asarray(res.state.x)
     u = xs - np.asarray(m.points)
     converged = not res.reason and lam >= 1.0
-    reason = _first_line(error)
+    reason = first_line(error)
     io.write_mesh(out / "failed_state.vtu", m, point_data={"displacement": u}, points=xs)
     io.save_bundle(out / "failed_state.npz", m, {"x": xs, "displacement": u, "a": np.asarray(a)},
                    {"kind": "failed_state", "load_factor": lam, "pressure_kpa": lam * P,

@@ -47,13 +47,15 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
     },
     # Beyond the paper (jaxmorph.refine): off unless iterations > 0; the verification then
     # inflates the refined pattern. The refinement works at `pressure_kpa` (None: the print's
-    # matched load, `refine.verification_load`) with [verify]'s thickness and ratio.
+    # matched load, `refine.verification_load`) with [verify]'s thickness and ratio, held by
+    # `control` (auto: the pressure, or the cavity volume near/past the pressure maximum).
     "refine": {
         "iterations": (int, 0, "n>=0"),
         "pressure_kpa": ((int, float), None, "positive"),
         "max_angle_deg": ((int, float), 45.0, "positive"),
         "move": ((int, float), 0.1, "positive"),
         "method": (str, "mma", ("mma", "gcmma")),
+        "control": (str, "auto", ("auto", "pressure", "volume")),
         "t_relax": ((int, float), 500.0, "positive"),
         "filter_radius": ((int, float), 2.0, "nonnegative"),
         "steady": (bool, True, None),

@@ -130,7 +130,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                                   pressure_kpa=r["pressure_kpa"], thickness=v["thickness"],
                                   ratio=v["ratio"], iterations=r["iterations"],
                                   max_angle_deg=r["max_angle_deg"], move=r["move"],
-                                  method=r["method"],
+                                  method=r["method"], control=r["control"],
                                   t_relax=r["t_relax"], filter_radius=r["filter_radius"],
                                   steady=r["steady"], progress=progress)
         else:

@@ -16,16 +16,18 @@ minimised with MMA:
   target error before and after (`printed_error`), written as a new pattern directory that
   `jaxmorph verify` and `jaxmorph export` read.
 - `verification_load(mesh, phase, meta)`: the load refinement works at, by default the print's
-  matched load (`verify.matched_load`: where it bends as far as the design at its own load).
+  matched load (`verify.matched_load`: where it bends as far as the design at its own load),
+  held by its pressure or, near or past the print's pressure maximum, by its cavity volume
+  (`CONTROLS`; `build_forward(..., volume_ratio=)`).
 - `target_objective(problem, mesh)`: the design's centreline target on the pattern mesh;
   `problem_of_pattern(meta)` (the Turing model of a pattern: `turing.model_from_metadata`).
 """
 
 from ._forward import PatternForward, loss, value_and_grad
-from ._run import (CHECKPOINT, LIMIT_POINT_SLOPE, build_forward, printed_error,
+from ._run import (CHECKPOINT, CONTROLS, LIMIT_POINT_SLOPE, build_forward, printed_error,
                    problem_of_pattern, refine_pattern, target_objective, verification_load)
 from ._smooth import area_level, mixed_law, smooth_phase
 
-__all__ = ["CHECKPOINT", "LIMIT_POINT_SLOPE", "PatternForward", "loss", "value_and_grad",
+__all__ = ["CHECKPOINT", "CONTROLS", "LIMIT_POINT_SLOPE", "PatternForward", "loss", "value_and_grad",
            "build_forward", "printed_error", "problem_of_pattern", "refine_pattern", "target_objective",
            "verification_load", "area_level", "mixed_law", "smooth_phase"]

@@ -16,7 +16,10 @@ variables `z (N,)` (rad):
    `D = (L − W) a + W P ≤ L P` in the Loewner order, so `λ_max(M⁻¹K_D) ≤ λ_max(M⁻¹K_{LP}) ≤ G`;
 4. `smooth_phase` (stiff share per element at the 50 % area level) and `mixed_law`;
 5. the Neo-Hookean shell equilibrium at the verification pressure (`sensitivity.equilibrium`:
-   Newton, implicit-differentiation VJP, optional warm start);
+   Newton, implicit-differentiation VJP, optional warm start), or, with `volume_ratio` set, at
+   that cavity volume (`sensitivity.volume_equilibrium`: the pressure solved for; near a
+   pressure maximum, where a pressure-controlled solve of a changed pattern may have no
+   equilibrium);
 6. the objective `J(state, params)` (e.g. the design's `CentrelineTarget`, mm²).
 
 `jax.grad` of `loss` is the gradient of the two-material verification objective w.r.t. the
@@ -33,7 +36,7 @@ import jax.numpy as jnp
 
 from .. import sensitivity
 from ..materials import NeoHookean
-from ..shell import ShellModel, ShellParams, ShellState
+from ..shell import ShellModel, ShellParams
 from ..turing import Kinetics, SurfaceOperator, euler_step
 from ..turing import assemble_stiffness
 from ._smooth import mixed_law, smooth_phase
@@ -70,6 +73,7 @@ class PatternForward(eqx.Module):
     soft: NeoHookean
     n_steps: int = eqx.field(static=True)
     fraction: float = eqx.field(static=True, default=0.5)
+    volume_ratio: jax.Array | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -113,12 +117,24 @@ class PatternForward(eqx.Module):
     def params_for(self, phi) -> ShellParams:
         return eqx.tree_at(lambda p: p.material, self.params, mixed_law(phi, self.stiff, self.soft))
 
-    def loss(self, z, guess: ShellState | None = None):
-        """`(J, state)`: the objective of the smooth two-material structure and its state."""
+    def equilibrium(self, params: ShellParams, guess=None):
+        """`(state, warm)`: the equilibrium of `params` under this forward's control, and the
+        warm start for the next call (`state`; under volume control `(state, pressure)`)."""
+        if self.volume_ratio is None:
+            state = sensitivity.equilibrium(params, self.shell_model, self.solver, self.options,
+                                            guess)
+            return state, state
+        state, p = sensitivity.volume_equilibrium(params, self.shell_model, self.volume_ratio,
+                                                  self.solver, self.options, guess)
+        return state, (state, p)
+
+    def loss(self, z, guess=None):
+        """`(J, warm)`: the objective of the smooth two-material structure, and the warm start
+        of the next evaluation (`equilibrium`)."""
         phi, _, _ = self.phase(z)
         p = self.params_for(phi)
-        state = sensitivity.equilibrium(p, self.shell_model, self.solver, self.options, guess)
-        return self.objective(state, p), state
+        state, warm = self.equilibrium(p, guess)
+        return self.objective(state, p), warm
 
 
 def padded_stiffness(corners, a, triangles, coefficients, pos, shape):
@@ -131,8 +147,8 @@ def padded_stiffness(corners, a, triangles, coefficients, pos, shape):
 
 
 def _value_and_grad(fwd: PatternForward, z, guess):
-    (f, state), g = jax.value_and_grad(lambda v: fwd.loss(v, guess), has_aux=True)(z)
-    return f, g, state
+    (f, warm), g = jax.value_and_grad(lambda v: fwd.loss(v, guess), has_aux=True)(z)
+    return f, g, warm
 
 
 value_and_grad = eqx.filter_jit(_value_and_grad)

@@ -10,8 +10,11 @@ design stage itself scores with the curve objective, `design.tube_shape_objectiv
 two-material Neo-Hookean tube at the design's own load case: the print's **matched load**
 (`verify.matched_load`, the load at which the printed pattern bends as far as the design does
 at its pressure, the rule `jaxmorph verify` compares them by), or `verify.default_pressure_kpa`
-of the geometry when the pattern names no design that still exists. Gradients by reverse-mode autodiff
-through the smooth threshold, the reaction–diffusion steps and the implicit-differentiation
+of the geometry when the pattern names no design that still exists. The load is held by
+pressure, or, where the matched state lies near or past the print's pressure maximum (where a
+slightly changed pattern has no equilibrium at that pressure), by the matched state's cavity
+volume (`control="auto"`; `sensitivity.volume_equilibrium`, the pressure solved for).
+Gradients by reverse-mode autodiff through the smooth threshold, the reaction–diffusion steps and the implicit-differentiation
 VJP of the shell equilibrium (`PatternForward`); MMA (`optim.MMA`, host loop with a checkpoint
 per iteration, `resume`).
 
@@ -34,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import io, linalg, materials, optim, sensitivity, shell, tube
+from .._interrupt import first_line, is_interrupt, is_solve_failure
 from ..design import CentrelineTarget, helmholtz_filter, problem_from_dict, section_targets
 from ..design import DesignProblem
 from ..mesh import TriMesh, node_normals
@@ -45,11 +49,13 @@ from ..verify import (BEND_RULE_MIN_DEG, default_pressure_kpa, matched_load, pat
 from ._forward import PatternForward, padded_stiffness, relaxed, value_and_grad
 
 REFINE_FILE = "refine.json"
-# Refinement is pressure-controlled: at a matched load where the print's pressure–volume slope
-# has fallen below this fraction of its initial value it is refused. Measured on the quick
-# C-shape print (1 410 nodes): matched at 7.28 kPa (V/V0 = 1.63), with the slope at about 9 %
-# of the initial one, the first MMA trial's Newton solve was still cutting back after 6 minutes.
+# Under pressure control a matched load where the print's pressure–volume slope has fallen below
+# this fraction of its initial value is out of reach: measured on the quick C-shape print (1 410
+# nodes), matched at 7.28 kPa (V/V0 = 1.63) with the slope at about 9 % of the initial one, the
+# first MMA trial's Newton solve was still cutting back after 6 minutes. `control="auto"` holds
+# the cavity volume there instead.
 LIMIT_POINT_SLOPE = 0.25
+CONTROLS = ("auto", "pressure", "volume")
 CHECKPOINT = "refine_checkpoint.npz"
 
 
@@ -78,7 +84,8 @@ def problem_of_pattern(meta: dict) -> DesignProblem:
 def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
                   pressure=2e-3, thickness=1.0, stiff=materials.STIFF, soft=materials.SOFT,
                   t_relax=500.0, filter_radius=2.0, fraction=0.5, solver=None,
-                  options=sensitivity.NewtonOptions(n_steps=4)) -> PatternForward:
+                  options=sensitivity.NewtonOptions(n_steps=4), volume_ratio=None
+                  ) -> PatternForward:
     """Assemble a `PatternForward` for a pattern on `mesh` (mm).
 
     **Arguments:** `U`, `V` `(N,)` the steady pattern; `fibre` `(N, 3)` the design's fibres;
@@ -86,7 +93,8 @@ def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
     (mm) of the verification; `stiff`, `soft` materials; `t_relax` model time of the
     reaction–diffusion steps per evaluation; `filter_radius` (mm, 0 = none) of the Helmholtz
     filter on the rotation field; `fraction` stiff area; `solver` for the shell tangent (default
-    `linalg.make_solver`); `options` Newton settings.
+    `linalg.make_solver`); `options` Newton settings; `volume_ratio` (None: pressure control;
+    else the cavity volume `V/V₀` > 1 the tube is inflated to, `pressure` then unused).
     """
     for name, v in (("pressure", pressure), ("thickness", thickness), ("t_relax", t_relax)):
         if not (np.isfinite(v) and v > 0):
@@ -95,6 +103,9 @@ def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
         raise ValueError(f"filter_radius must be ≥ 0 (mm), got {filter_radius!r}")
     if not 0 < fraction < 1:
         raise ValueError(f"fraction must lie in (0, 1), got {fraction!r}")
+    if volume_ratio is not None and not (np.isfinite(volume_ratio) and volume_ratio > 1):
+        raise ValueError(f"volume_ratio must be finite and > 1 (V/V0 of the inflated cavity), "
+                         f"got {volume_ratio!r}")
     n = mesh.n_nodes
     f0 = np.asarray(fibre, float)
     if f0.shape != (n, 3) or not np.all(np.isfinite(f0)) or np.any(np.linalg.norm(f0, axis=1) == 0):
@@ -128,28 +139,30 @@ def build_forward(mesh: TriMesh, U, V, fibre, model: TuringModel, objective, *,
         normals=jnp.asarray(nrm), fibre0=jnp.asarray(f0), x0=x0, dt=jnp.asarray(dt),
         filter_matrix=filt, params=params, shell_model=smodel, solver=solver, options=options,
         objective=objective, stiff=stiff, soft=soft,
-        n_steps=int(np.ceil(t_relax / dt)), fraction=float(fraction))
+        n_steps=int(np.ceil(t_relax / dt)), fraction=float(fraction),
+        volume_ratio=None if volume_ratio is None else jnp.asarray(float(volume_ratio)))
 
 
-def printed_error(fwd: PatternForward, phase, tip_ring):
-    """Inflate the 0/1 `phase (M,)` (Newton from scratch): `{J, rms_mm, bend_deg}`."""
+def printed_error(fwd: PatternForward, phase, tip_ring, guess=None):
+    """Inflate the 0/1 `phase (M,)` under `fwd`'s control (Newton from `guess`, a warm start as
+    `PatternForward.equilibrium` takes, e.g. the print's matched state; else from scratch):
+    `({J, rms_mm, bend_deg, pressure_kPa}, state)`."""
     p = eqx.tree_at(lambda q: q.material, fwd.params, two_phase(np.asarray(phase), fwd.stiff,
                                                                 fwd.soft))
-    st = _equilibrium(p, fwd.shell_model, fwd.solver, fwd.options)
+    st, warm = fwd.equilibrium(p, guess)
+    pressure = p.pressure if fwd.volume_ratio is None else warm[1]
     J = float(fwd.objective(st, p))
     return {"J": J, "rms_mm": float(np.sqrt(2.0 * J)),
-            "bend_deg": float(tube.bend_angle(st.x, p.X, tip_ring))}, st
-
-
-_equilibrium = eqx.filter_jit(sensitivity.equilibrium)
+            "bend_deg": float(tube.bend_angle(st.x, p.X, tip_ring)),
+            "pressure_kPa": 1e3 * float(pressure)}, st
 
 
 class _Evaluations:
     """Host side of the objective: `(J, dJ/dz)` with the previous state as Newton's warm
     start, and a record of every evaluation (the best one is kept: MMA is not monotone)."""
 
-    def __init__(self, fwd: PatternForward, progress):
-        self.fwd, self.guess, self.progress = fwd, None, progress
+    def __init__(self, fwd: PatternForward, progress, guess=None):
+        self.fwd, self.guess, self.progress = fwd, guess, progress
         self.records, self.best = [], None
         self.t0 = time.perf_counter()
 
@@ -174,7 +187,7 @@ class _Evaluations:
 def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None,
                    pressure_kpa=None, thickness=1.0, ratio=None, iterations=15,
                    max_angle_deg=45.0, move=0.1, t_relax=500.0, filter_radius=2.0, steady=True,
-                   method="mma", resume=False, progress=sys.stderr) -> dict:
+                   method="mma", control="auto", resume=False, progress=sys.stderr) -> dict:
     """Refine a pattern directory; write the refined pattern directory `out_dir`.
 
     **Arguments:** `pattern_dir` (from `jaxmorph pattern`); `problem` the design problem
@@ -185,7 +198,9 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     bound range); `t_relax` model time of reaction–diffusion per evaluation; `filter_radius`
     (mm); `steady` also run the refined field to a steady state and report its printed error;
     `method` `"mma"` or `"gcmma"` (conservative inner loop: monotone, more evaluations);
-    `resume` continue from `out_dir/refine_checkpoint.npz`.
+    `control` how the load is held (`CONTROLS`: `"pressure"`; `"volume"`, the matched state's
+    cavity volume, pressure solved for; `"auto"`, volume where the matched state lies near or
+    past the print's pressure maximum — `verification_load`); `resume` continue from `out_dir/refine_checkpoint.npz`.
 
     **Writes** a pattern directory (`turing.write_pattern`: `pattern.npz`/`.vtu` with U, V,
     phase, the refined `fibre` and `rotation_deg`, `pattern_unrolled.png`, `s5_histogram.png`,
@@ -203,6 +218,13 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
         raise ValueError(f"move must lie in (0, 1], got {move!r}")
     if method not in ("mma", "gcmma"):
         raise ValueError(f"method must be 'mma' or 'gcmma', got {method!r}")
+    if control not in CONTROLS:
+        raise ValueError(f"control must be one of {', '.join(map(repr, CONTROLS))}, got "
+                         f"{control!r}")
+    if control == "volume" and pressure_kpa is not None:
+        raise ValueError("control='volume' holds the matched state's cavity volume: it needs "
+                         "the matched load, not a given pressure (drop --pressure, or use "
+                         "control='pressure')")
     mesh, U, phase0, fibre, meta = read_pattern(pattern_dir)
     V = np.asarray(_read_V(pattern_dir, mesh.n_nodes))
     problem = problem_of_pattern(meta) if problem is None else problem
@@ -219,23 +241,43 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     out = Path(out_dir)
     say = (lambda s: print(f"[refine] {s}", file=progress, flush=True)) if progress else (lambda s: None)
     load = verification_load(mesh, phase0, meta, thickness=thickness, stiff=stiff, soft=soft,
-                             pressure_kpa=pressure_kpa, progress=say)
+                             pressure_kpa=pressure_kpa, control=control, progress=say)
     pressure_kpa = load["pressure_kPa"]
     fwd = build_forward(mesh, U, V, fibre, model, objective, pressure=pressure_kpa * 1e-3,
                         thickness=thickness, stiff=stiff, soft=soft, t_relax=t_relax,
-                        filter_radius=filter_radius, fraction=fraction)
+                        filter_radius=filter_radius, fraction=fraction,
+                        volume_ratio=load["volume_ratio"] if load["control"] == "volume" else None)
     tip = tube.tip_ring(mesh)
     out.mkdir(parents=True, exist_ok=True)
 
-    before, _ = printed_error(fwd, phase0, tip)
+    guess = load.get("guess")  # the print's matched state: solves stay on its branch
+    before, _ = printed_error(fwd, phase0, tip, guess)
     say(f"printed pattern before: J {before['J']:.4f}, centreline RMS {before['rms_mm']:.3f} mm, "
         f"bend {before['bend_deg']:.2f}°  ({fwd.n_steps} RD steps per evaluation)")
-    ev = _Evaluations(fwd, progress)
+    ev = _Evaluations(fwd, progress, guess)
     lim = np.radians(max_angle_deg)
-    sol = optim.minimize(ev.objective, jnp.zeros(mesh.n_nodes), -lim, lim, jac=True,
-                         method=method, max_iter=int(iterations), loop="host",
-                         checkpoint=out / CHECKPOINT, checkpoint_every=1, resume=resume,
-                         options={"move": float(move)})
+    try:
+        sol = optim.minimize(ev.objective, jnp.zeros(mesh.n_nodes), -lim, lim, jac=True,
+                             method=method, max_iter=int(iterations), loop="host",
+                             checkpoint=out / CHECKPOINT, checkpoint_every=1, resume=resume,
+                             options={"move": float(move)})
+    except Exception as e:
+        if is_interrupt(e) or not is_solve_failure(e):
+            raise
+        held = (f"at V/V0 = {load['volume_ratio']:.4g}" if load["control"] == "volume" else
+                f"at {pressure_kpa:.4g} kPa")
+        if not ev.records:  # the unchanged pattern: no design step to blame
+            raise RefineSolveError(
+                f"the smooth two-material model of the unchanged pattern has no equilibrium "
+                f"{held} on the print's branch ({first_line(e)}): the matched state lies too "
+                "close to a limit of the print's path (its pressure maximum or a fold of its "
+                "volume) for the smooth model; refine at a lower load (--pressure)") from None
+        raise RefineSolveError(
+            f"the shell equilibrium of refinement evaluation {len(ev.records) + 1} (the smooth "
+            f"two-material model, {held}) did not converge ({first_line(e)}); "
+            f"{len(ev.records)} evaluations done, the checkpoint is {out / CHECKPOINT} "
+            "(--resume continues from it); try a smaller --move, or a lower load (--pressure)"
+        ) from None
     z = jnp.asarray(ev.best[1] if ev.best is not None else sol.x)  # MMA is not monotone
     x = relaxed(fwd, z)
     fib = np.asarray(fwd.fibres(z))
@@ -244,12 +286,13 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
                    steps=fwd.n_steps, dt=float(fwd.dt), scheme="explicit", solver=None,
                    residual=float(steady_residual(op, model.kinetics, x)), converged=False, diverged=False)
     run = pattern_from_state(mesh, fib, op, res, model, fraction)
-    after, _ = printed_error(fwd, np.asarray(run["thresholded"].phase), tip)
+    after, _ = printed_error(fwd, np.asarray(run["thresholded"].phase), tip, guess)
     say(f"printed pattern after:  J {after['J']:.4f}, centreline RMS {after['rms_mm']:.3f} mm, "
         f"bend {after['bend_deg']:.2f}°")
     summary = {"pattern": str(pattern_dir), "case": problem.name, "nodes": mesh.n_nodes,
                "triangles": mesh.n_elements, "pressure_kPa": float(pressure_kpa),
                "pressure_source": load["source"], "matched": load.get("matched"),
+               "control": load["control"], "volume_ratio": load.get("volume_ratio"),
                "thickness_mm": float(thickness), "modulus_ratio": float(stiff.C10 / soft.C10),
                "method": method, "iterations": int(sol.iterations),
                "evaluations": len(ev.records),
@@ -265,7 +308,7 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     if steady:
         steady_res = simulate(op, model.kinetics, x, t_max=5000.0, t_min=0.0, tol=1e-5)
         th_s = threshold(steady_res.U, op, fraction)
-        st_err, _ = printed_error(fwd, np.asarray(th_s.phase), tip)
+        st_err, _ = printed_error(fwd, np.asarray(th_s.phase), tip, guess)
         summary["after_steady"] = {**st_err, "t": steady_res.t,
                                    "converged": steady_res.converged,
                                    "residual": steady_res.residual}
@@ -277,25 +320,41 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     return summary
 
 
+class RefineSolveError(ValueError):
+    """An evaluation's shell equilibrium did not converge; the message says which, at what
+    load, and where the checkpoint is."""
+
+
 def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF,
-                      soft=materials.SOFT, pressure_kpa=None, progress=None) -> dict:
-    """The load refinement inflates the print at. **Returns** `{"pressure_kPa", "source"}`
-    (+ `"matched"`: the `verify.Match` summary): `pressure_kpa` when given (source `"given"`);
-    else the print's matched load (`verify.matched_load` against `verify.pattern_design(meta)`,
-    source `"matched"`), the load at which the printed `phase` bends as far as the design at its
-    own load case; else (no design recorded, or it no longer exists) `default_pressure_kpa` of
-    the geometry (source `"geometry"`). A matched state past the print's pressure maximum, or
-    near it (path slope below `LIMIT_POINT_SLOPE` of the initial one), is out of reach of the
-    refinement's pressure-controlled inflation: `ValueError` (pass a pressure). `progress(str)` gets one line per decision."""
+                      soft=materials.SOFT, pressure_kpa=None, control="auto",
+                      progress=None) -> dict:
+    """The load refinement inflates the print at, and how it is held. **Returns**
+    `{"pressure_kPa", "source", "control"}` (+ `"volume_ratio"`, `"matched"`, the
+    `verify.Match` summary, and `"guess"`, the warm start of `printed_error` /
+    `PatternForward.equilibrium` at the print's matched state, for a matched load): `pressure_kpa` when given (source `"given"`,
+    pressure control); else the print's matched load (`verify.matched_load` against
+    `verify.pattern_design(meta)`, source `"matched"`), the load at which the printed `phase`
+    bends as far as the design at its own load case; else (no design recorded, or it no longer
+    exists) `default_pressure_kpa` of the geometry (source `"geometry"`, pressure control).
+
+    `control` (`CONTROLS`) for a matched load: `"pressure"` holds its pressure, and refuses
+    (`ValueError`: pass a pressure) a matched state past the print's pressure maximum or near it
+    (path slope below `LIMIT_POINT_SLOPE` of the initial one), which pressure control cannot
+    reach; `"volume"` holds its cavity volume `V/V₀`; `"auto"` holds the pressure where it can,
+    the volume otherwise. A matched state past a fold of the print's volume (reached by arc
+    length only) is refused under either control. `progress(str)` gets one line per decision."""
     say = progress if progress is not None else (lambda s: None)
+    if control not in CONTROLS:
+        raise ValueError(f"control must be one of {', '.join(map(repr, CONTROLS))}, got "
+                         f"{control!r}")
     if pressure_kpa is not None:
-        return {"pressure_kPa": float(pressure_kpa), "source": "given"}
+        return {"pressure_kPa": float(pressure_kpa), "source": "given", "control": "pressure"}
     target = pattern_design(meta)
     if target is None:
         p = default_pressure_kpa(mesh, thickness, soft)
         say(f"no design to match (the pattern names none that still exists): refining at "
             f"{p:.3g} kPa, mu_soft t / R of the geometry (--pressure to choose)")
-        return {"pressure_kPa": p, "source": "geometry"}
+        return {"pressure_kPa": p, "source": "geometry", "control": "pressure"}
     if abs(float(target[3])) < BEND_RULE_MIN_DEG:
         say(f"finding the print's state closest to the design's shape (its tip turns only "
             f"{target[3]:.2f}° at {target[4]:g} kPa: the shape rule)")
@@ -305,34 +364,53 @@ def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF
     m = matched_load(mesh, phase, target, thickness=thickness, stiff=stiff, soft=soft,
                      progress=lambda s: say(f"  {s}"))
     L = float(np.ptp(np.asarray(target[0]), axis=0).max())
-    if m.past_pressure_maximum:
+    where = f"{m.load_kPa:.3g} kPa, V/V0 = {m.volume_ratio:.3f}"
+    if m.past_volume_fold:
+        raise ValueError(f"the print's matched state ({where}) lies past a fold of its cavity "
+                         "volume (reached by arc length only): neither pressure nor volume "
+                         "control reaches it; pass a pressure (--pressure) below the fold")
+    flat = m.reached and m.path_stiffness_ratio < LIMIT_POINT_SLOPE
+    out = {"pressure_kPa": m.load_kPa, "source": "matched", "matched": m.summary(L),
+           "volume_ratio": m.volume_ratio}
+    if control == "pressure" and m.past_pressure_maximum:
         what = ("comes closest to the design's shape only" if m.rule == "shape" else
                 f"bends as far as the design ({m.design_bend_deg:.2f}°) only" if m.reached else
                 f"never bends as far as the design ({m.design_bend_deg:.2f}°); its largest bend, "
                 f"{m.bend_deg:.2f}°, lies")
-        raise ValueError(f"the print {what} past its pressure maximum (at {m.load_kPa:.3g} kPa, "
-                         f"V/V0 = {m.volume_ratio:.3f}): the refinement's pressure-controlled "
-                         "inflation cannot reach that state; pass a pressure (--pressure) below "
-                         "the maximum")
-    if m.reached and m.path_stiffness_ratio < LIMIT_POINT_SLOPE:
+        raise ValueError(f"the print {what} past its pressure maximum ({where}): pressure "
+                         "control cannot reach that state; use control='volume' (--control "
+                         "volume) or pass a pressure (--pressure) below the maximum")
+    if control == "pressure" and flat:
         raise ValueError(
-            f"the print's matched load, {m.load_kPa:.3g} kPa (V/V0 = {m.volume_ratio:.3f}), lies "
-            f"on the flat top of its pressure–volume path (dp/dV there is "
-            f"{100 * m.path_stiffness_ratio:.0f} % of its initial value: a pressure maximum is "
-            "near), where the refinement's pressure-controlled inflation is ill-conditioned (a "
-            "small change of the pattern has no equilibrium at that pressure); pass a lower "
-            "pressure (--pressure, [refine] pressure_kpa)")
+            f"the print's matched load ({where}) lies on the flat top of its pressure–volume "
+            f"path (dp/dV there is {100 * m.path_stiffness_ratio:.0f} % of its initial value: a "
+            "pressure maximum is near), where pressure control is ill-conditioned (a small "
+            "change of the pattern has no equilibrium at that pressure); use control='volume' "
+            "(--control volume) or pass a lower pressure (--pressure, [refine] pressure_kpa)")
+    use_volume = control == "volume" or m.past_pressure_maximum or flat
+    out["control"] = "volume" if use_volume else "pressure"
+    # the converged path state nearest the match: the refinement's solves start there, on the
+    # print's own branch (near a pressure maximum or a fold, a solve from the undeformed state
+    # may find another equilibrium at the same volume, or none)
+    out["guess"] = ((m.state, jnp.asarray(1e-3 * m.state_pressure_kPa)) if use_volume
+                    else m.state)
+    how = (f"holding its cavity volume V/V0 = {m.volume_ratio:.3f}" if use_volume else
+           f"holding its pressure {m.load_kPa:.3g} kPa")
+    if control == "auto" and use_volume:
+        how += (" (past the print's pressure maximum" if m.past_pressure_maximum else
+                f" (dp/dV there is {100 * m.path_stiffness_ratio:.0f} % of its initial value, "
+                "a pressure maximum near") + ": pressure control could not hold it)"
     if m.reached:
-        say(f"matched load {m.load_kPa:.3g} kPa (V/V0 = {m.volume_ratio:.3f}): print vs design "
-            f"RMS {m.rms_mm:.3f} mm there")
+        say(f"matched load {where}: print vs design RMS {m.rms_mm:.3f} mm there; refining "
+            f"{how}")
     elif m.rule == "shape":
         say(f"the print came ever closer to the design's shape up to the end of its path: "
-            f"refining at its last state, {m.load_kPa:.3g} kPa (RMS {m.rms_mm:.3f} mm)")
+            f"refining at its last state ({where}, RMS {m.rms_mm:.3f} mm), {how}")
     else:
         say(f"the print never bends as far as the design (at most {m.bend_deg:.2f}° of "
-            f"{m.design_bend_deg:.2f}°): refining at the load of its largest bend, "
-            f"{m.load_kPa:.3g} kPa")
-    return {"pressure_kPa": m.load_kPa, "source": "matched", "matched": m.summary(L)}
+            f"{m.design_bend_deg:.2f}°): refining at the load of its largest bend ({where}), "
+            f"{how}")
+    return out
 
 
 def _read_V(pattern_dir, n):

@@ -8,6 +8,10 @@
   `tangent_factorisation` factorises the tangent at a converged state; `converged(params,
   model, solver, state, factorisation)` attaches the same implicit gradient to a state solved
   earlier (a forward and its gradient in separate programs, no second solve).
+- `volume_equilibrium(params, model, volume_ratio)`: the closed shell inflated to a prescribed
+  cavity volume, `(state, pressure)`, differentiable the same way (a bordered adjoint: two
+  transposed solves); where a pressure-controlled solve has no nearby equilibrium (near a
+  pressure maximum) this one still has.
 - The hand-written adjoint for orientation variables (closed-form `∂C/∂a`, no autodiff of the
   residual w.r.t. the design): `orientation_gradient`, built from `adjoint_vector` (Kᵀλ = ∂J/∂Δ)
   and `orientation_cotangent` (λᵀ ∂R/∂a element by element).
@@ -24,7 +28,8 @@ from ._equilibrium import (
     increment_cotangent,
     tangent_factorisation,
 )
+from ._volume import volume_equilibrium
 
-__all__ = ["EquilibriumInfo", "NewtonOptions", "check_converged", "converged", "equilibrium", "equilibrium_with_info",
+__all__ = ["volume_equilibrium", "EquilibriumInfo", "NewtonOptions", "check_converged", "converged", "equilibrium", "equilibrium_with_info",
            "increment_cotangent", "tangent_factorisation", "adjoint_vector",
            "orientation_cotangent", "orientation_gradient"]

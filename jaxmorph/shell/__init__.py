@@ -20,11 +20,16 @@ The element's quadrature (`QP_RS` in-plane points, `QP_Z` / `QP_H` through the t
 `GAUSS_W` weights) and the Newton pieces `free_residual`, `round_off_floor` are public for the
 hand-written adjoint (`jaxmorph.sensitivity`) and verify's volume control.
 
+Volume and arc-length control of a closed shell's inflation (the pressure one more unknown):
+`VolumeProblem`, `ArcLengthProblem` (`newton` problems), `cavity_volume`, `volume_gradient`.
+
 Units: mm, N, MPa (pressure in MPa; 1 kPa = 1e-3 MPa).
 """
 
 from ._element import (GAUSS_W, QP_H, QP_RS, QP_Z, element_energy_gradient_hessian,
                        element_strain_energy, mitc3_strains)
+from ._control import (ArcLengthProblem, VolumeProblem, cavity_volume, volume_gradient,
+                       with_pressure)
 from ._mitc3plus import element_energy_gradient_hessian_plus, element_strain_energy_plus
 from ._materials import AbstractShellMaterial, StVenantKirchhoff, shell_strain_vector, shell_voigt_to_lamina
 from ._model import (
@@ -79,5 +84,6 @@ __all__ = [
     "make_default_solver",
     "solve", "director_derivatives", "rotate_director", "rotate_triad", "rotation_matrix",
     "GAUSS_W", "QP_H", "QP_RS", "QP_Z", "free_residual", "round_off_floor",
-    "rotation_step_scale",
+    "rotation_step_scale", "VolumeProblem", "ArcLengthProblem", "cavity_volume",
+    "volume_gradient", "with_pressure",
 ]

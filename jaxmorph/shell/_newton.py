@@ -15,7 +15,7 @@ plate it lies far above `rtol` times the load (1e7 × the energy target, issue 1
 
 Displacement control: `prescribed` boundary conditions are scaled by λ like the loads.
 Volume-controlled inflation (the pressure one more unknown, bordered onto this module's
-tangent) is `jaxmorph.verify.inflate_volume`.
+tangent) is `shell.VolumeProblem` (`shell._control`).
 """
 
 from __future__ import annotations

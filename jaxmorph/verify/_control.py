@@ -1,34 +1,7 @@
-"""Volume-controlled inflation: the cavity volume a constraint, the pressure its multiplier.
-
-Under pressure control Newton cannot pass a pressure maximum (the balloon's limit point, S10's
-soft-spot bulging). Volume control prescribes the enclosed volume `V(x) = V_target` and solves for
-the increment `Δ` and the pressure `p` together (bordered Newton; Riks-type methods do the same
-with an arc length instead of the volume):
-
-    [ K   −g ] [δ ]     [ R       ]         R = ∂(U − pV)/∂Δ  (shell.residual_and_tangent, λ = 1)
-    [ gᵀ   0 ] [δp] = − [ V − V_t ]         g = ∂V/∂Δ,  K = ∂R/∂Δ (includes −p ∂g/∂Δ)
-
-solved with one factorisation of `K` and two solves (`K u₁ = −R`, `K u₂ = g`,
-`δp = (−(V − V_t) − g·u₁)/(g·u₂)`, `δ = u₁ + δp u₂`), which stays well posed at and past the
-pressure maximum where `K` alone turns singular/indefinite along the inflation mode.
-
-Volume control fails where the volume itself turns back along the path (a fold in `V`: the
-bordered matrix above turns singular; measured on the quick C print at V/V₀ = 1.872, where a
-mode localised over a fifth of the tube crosses zero). `inflate_arclength` follows the path
-through such folds (and through pressure maxima) by its arc length instead (Riks, normal
-plane, displacement norm): with `n` the unit direction of the last converged increment and `Δs`
-the step length,
-
-    [ K   −g ] [δ ]     [ R            ]
-    [ nᵀ   0 ] [δp] = − [ n·Δ − Δs     ]
-
-solved the same way (`δp = (−c − n·u₁)/(n·u₂)`, `c = n·Δ − Δs`): well posed at folds of `p`
-and of `V` alike, since `n·u₂ ≠ 0` there.
-
-The volume is `Σ x0·(x1×x2)/6` over the triangles, the same expression the shell uses for its
-`−pV` potential: exact for a closed mesh, and for a symmetry-reduced model (sphere octant, tube
-octant) exact as long as every symmetry plane passes through the origin (the missing faces then
-have `x·n = 0`).
+"""Volume- and arc-length-controlled inflation on the host: `inflate_volume` (the cavity volume
+a constraint, the pressure its multiplier: through pressure maxima) and `inflate_arclength`
+(Riks: through folds of the volume too). The bordered problems themselves, and why each control
+works where it does, are `jaxmorph.shell.VolumeProblem` / `ArcLengthProblem` (`shell._control`).
 """
 
 from __future__ import annotations
@@ -37,134 +10,16 @@ import dataclasses
 import time
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import linalg, newton, shell
-from ..shell import round_off_floor
-
-
-def cavity_volume(triangles, x):
-    """Enclosed volume (mm³) of the surface `x` `(N, 3)`: `Σ x0·(x1×x2)/6` (divergence theorem)."""
-    e = x[triangles]
-    return jnp.sum(jnp.einsum("ei,ei->e", e[:, 0], jnp.cross(e[:, 1], e[:, 2]))) / 6.0
-
-
-def _with_pressure(params, p):
-    return eqx.tree_at(lambda q: q.pressure, params, p)
-
-
-def _two_solves(model, params, solver, h, prepared, state, p, delta):
-    """The bordered systems' common part at the increment `delta` from `state`, pressure `p`:
-    `(Rf, K, V, gf, u₁, u₂)` — free residual, unconstrained tangent values, cavity volume,
-    its free gradient `g`, and `K u₁ = −R`, `K u₂ = g` with one factorisation."""
-    problem = shell.ShellProblem(model, _with_pressure(params, p), solver, h, prepared)
-    Rf, Kc, K = problem.constrained(state, jnp.asarray(1.0), delta)
-    N = model.n_nodes
-    x = state.x + delta.reshape(N, 5)[:, :3]
-    V, gx = jax.value_and_grad(lambda xx: cavity_volume(model.mesh.triangles, xx))(x)
-    g = jnp.concatenate([gx, jnp.zeros((N, 2), gx.dtype)], 1).reshape(-1)
-    gf = jnp.where(model.fixed, 0.0, g)
-    fact = solver.factor(Kc)
-    return Rf, K, V, gf, solver.solve(fact, -Rf), solver.solve(fact, gf)
-
-
-class VolumeProblem(newton.AbstractProblem):
-    """Volume control as a `newton.AbstractProblem`: path parameter `V/V₀`, base
-    `(ShellState, p)`, iterate `(Δ (5N,), δp)` (the pressure increment from the base's).
-
-    **Fields:** `model`, `params`, `solver`, `h` (`shell` floor weights), `volume0` (mm³),
-    `vtol` (the constraint `|V − V_t| ≤ vtol · V₀` must hold at convergence), `prepared`
-    (reference-only element data of `params`, pressure-independent, once per solve).
-    """
-
-    model: shell.ShellModel
-    params: shell.ShellParams
-    solver: linalg.AbstractLinearSolver
-    h: jax.Array
-    volume0: jax.Array
-    vtol: jax.Array
-    prepared: object = None
-
-    def initial(self, base, t, guess):
-        if guess is None:
-            return jnp.zeros(self.model.n_dofs), jnp.asarray(0.0)
-        return jnp.where(self.model.fixed, 0.0, guess[0]), guess[1]
-
-    def linearise(self, base, t, u):
-        state, p0 = base
-        delta, dp_k = u
-        p = p0 + dp_k
-        model = self.model
-        Rf, K, V, gf, u1, u2 = _two_solves(model, self.params, self.solver, self.h,
-                                           self.prepared, state, p, delta)
-        c = V - t * self.volume0
-        dp = (-c - gf @ u1) / (gf @ u2)
-        step = u1 + dp * u2
-        return newton.Linearisation(
-            step=(step, dp), residual=jnp.linalg.norm(Rf), energy=jnp.dot(step, Rf),
-            floor=round_off_floor(model, K, self.h), scale=jnp.abs(p) * jnp.linalg.norm(gf),
-            satisfied=jnp.abs(c) <= self.vtol * self.volume0)
-
-    def advance(self, base, u):
-        return shell.update_state(base[0], u[0]), base[1] + u[1]
-
-
-class ArcLengthProblem(newton.AbstractProblem):
-    """Arc-length control (Riks, normal plane, displacement norm) as a `newton.AbstractProblem`:
-    path parameter the arc length `s` (mm, the norm of the free displacement/rotation
-    increments), base `(ShellState, p, s, n)` with `n` `(5N,)` the unit direction of the last
-    converged increment, iterate `(Δ (5N,), δp)`. The first iterate is zero: the first Newton
-    step is then the tangent predictor of length `Δs` along `n`'s side of the path.
-
-    **Fields:** `model`, `params`, `solver`, `h` (`shell` floor weights), `stol` (the
-    constraint `|n·Δ − Δs| ≤ stol · Δs` must hold at convergence), `prepared`.
-    """
-
-    model: shell.ShellModel
-    params: shell.ShellParams
-    solver: linalg.AbstractLinearSolver
-    h: jax.Array
-    stol: jax.Array
-    prepared: object = None
-
-    def initial(self, base, t, guess):
-        return jnp.zeros(self.model.n_dofs), jnp.asarray(0.0)
-
-    def linearise(self, base, t, u):
-        state, p0, s0, n = base
-        delta, dp_k = u
-        p = p0 + dp_k
-        model = self.model
-        Rf, K, _, gf, u1, u2 = _two_solves(model, self.params, self.solver, self.h,
-                                           self.prepared, state, p, delta)
-        ds = t - s0
-        c = n @ delta - ds
-        dp = (-c - n @ u1) / (n @ u2)
-        step = u1 + dp * u2
-        return newton.Linearisation(
-            step=(step, dp), residual=jnp.linalg.norm(Rf), energy=jnp.dot(step, Rf),
-            floor=round_off_floor(model, K, self.h), scale=jnp.abs(p) * jnp.linalg.norm(gf),
-            satisfied=jnp.abs(c) <= self.stol * jnp.abs(ds))
-
-    def advance(self, base, u):
-        state, p0, s0, n = base
-        delta, dp = u
-        # s advances by the constrained length n·Δ (= Δs to `stol`), so that the path
-        # follower's parameter and the base's agree; the new direction is the secant Δ/|Δ|.
-        return (shell.update_state(state, delta), p0 + dp, s0 + n @ delta,
-                delta / jnp.maximum(jnp.linalg.norm(delta), 1e-300))
+from .. import newton, shell
+from ..shell import ArcLengthProblem, VolumeProblem, cavity_volume
 
 
 @eqx.filter_jit
 def _tangent(problem: ArcLengthProblem, state, pressure, hint):
-    """The path's tangent at a converged `state`: `K⁻¹ g` (the nodal rates per unit pressure,
-    free DOFs), normalised and turned to the side of `hint`."""
-    *_, u2 = _two_solves(problem.model, problem.params, problem.solver, problem.h,
-                         problem.prepared, state, pressure, jnp.zeros(problem.model.n_dofs))
-    t = u2 / jnp.linalg.norm(u2)
-    return jnp.where(hint @ t < 0, -t, t)
+    return problem.tangent(state, pressure, hint)
 
 
 @eqx.filter_jit
@@ -222,9 +77,7 @@ def inflate_volume(model: shell.ShellModel, params: shell.ShellParams, volume_ra
     if V0 <= 0:
         raise ValueError(f"the undeformed cavity volume is {V0:.4g} mm³ (must be > 0: outward "
                          "normals, symmetry planes through the origin)")
-    shell_problem = shell.ShellProblem.of(model, params, solver)
-    problem = VolumeProblem(model, params, solver, shell_problem.h, jnp.asarray(V0),
-                            jnp.asarray(vtol, jnp.float64), shell_problem.prepared)
+    problem = VolumeProblem.of(model, params, solver, vtol)
     path = newton.PathFollower(
         newton.Newton(rtol=rtol, atol=0.0, etol=float("inf"), stall_rtol=0.0,
                       stall_etol=float("inf"), max_iter=max_iter),

@@ -118,7 +118,12 @@ class Match:
     lies beyond a pressure maximum of the print's path (a higher pressure came before it:
     pressure control cannot reach it, only volume control); `path_stiffness_ratio` the slope
     dp/dV of the print's pressure–volume path at the matched state over its initial slope (1 on
-    a linear path, → 0 towards a pressure maximum; NaN when the volumes do not tell)."""
+    a linear path, → 0 towards a pressure maximum; NaN when the volumes do not tell);
+    `past_volume_fold` True when a larger cavity volume came before it (the path folded back in
+    volume, followed by arc length: neither pressure nor volume control reaches the state);
+    `state_index` the converged path state nearest the match, and (from `verify.matched_load`)
+    `state` that `shell.ShellState` with its pressure `state_pressure_kPa`: a start on the
+    matched branch of the path for a later solve at the matched load."""
 
     reached: bool
     load_kPa: float
@@ -133,6 +138,10 @@ class Match:
     past_pressure_maximum: bool = False
     path_stiffness_ratio: float = float("nan")
     rule: str = "bend"
+    past_volume_fold: bool = False
+    state_index: int = 0
+    state: object = None
+    state_pressure_kPa: float = float("nan")
 
     def summary(self, length_mm: float) -> dict:
         """The scalar fields (JSON-able), with `rms_over_length` for a tube of `length_mm`."""
@@ -141,7 +150,8 @@ class Match:
                 "design_bend_deg": self.design_bend_deg, "rms_mm": self.rms_mm,
                 "max_mm": self.max_mm, "rms_over_length": self.rms_mm / length_mm,
                 "past_pressure_maximum": self.past_pressure_maximum,
-                "path_stiffness_ratio": self.path_stiffness_ratio}
+                "path_stiffness_ratio": self.path_stiffness_ratio,
+                "past_volume_fold": self.past_volume_fold}
 
 
 def design_on_print(X, design_X, design_x, design_triangles):
@@ -194,13 +204,16 @@ def match_design(X, xs, bends, pressures_kpa, volumes, design_X, design_x, desig
     d = np.linalg.norm(x - dx, axis=1)
     p = np.asarray(pressures_kpa, float)
     load = float(lerp(p, k, t))
-    return Match(reached=hit is not None, load_kPa=load,
-                 volume_ratio=float(lerp(np.asarray(volumes), k, t)),
+    vol = np.asarray(volumes, float)
+    ratio = float(lerp(vol, k, t))
+    return Match(reached=hit is not None, load_kPa=load, volume_ratio=ratio,
                  bend_deg=float(lerp(np.asarray(bends), k, t)),
                  design_bend_deg=float(design_bend_deg), rms_mm=float(np.sqrt(np.mean(d ** 2))),
                  max_mm=float(d.max()), x=x, distance=d, design_x=dx,
                  past_pressure_maximum=bool(p[:k + 1].max() > load * (1 + 1e-9)),
-                 path_stiffness_ratio=_slope_ratio(p, np.asarray(volumes, float), k), rule=rule)
+                 path_stiffness_ratio=_slope_ratio(p, vol, k), rule=rule,
+                 past_volume_fold=bool(vol[:k + 1].max() > ratio * (1 + 1e-9)),
+                 state_index=k if t <= 0.5 else min(k + 1, len(xs) - 1))
 
 
 def _slope_ratio(p, v, k):

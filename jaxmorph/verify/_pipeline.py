@@ -26,6 +26,8 @@ shapes with the phase and displacement), `design_XXXX.vtu`, `summary.json`.
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import time
 from pathlib import Path
@@ -395,7 +397,8 @@ def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
     `BEND_DROP_DEG` below its largest value (`inflate_pattern`). `rule` as `verify_pattern`'s
     `match_rule` (auto: the shape rule when the design's tip turns less than
     `BEND_RULE_MIN_DEG`). **Returns** the `Match` (`load_kPa`, `reached` — if not, the
-    print's largest bend is compared —, `past_pressure_maximum`, the shapes and distances)."""
+    print's largest bend is compared —, `past_pressure_maximum`, the shapes and distances, and
+    the converged path `state` nearest the match)."""
     from ._match import match_design
 
     if pressure_kpa is None:
@@ -414,9 +417,11 @@ def matched_load(mesh, phase, target, *, thickness=1.0, stiff=materials.STIFF,
         max_volume_ratio=max_volume_ratio, progress=progress,
         until_bend_deg=target[3] if rule == "bend" else None, until=stop)
     X = np.asarray(params.X)
-    return match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps,
-                        _volume_ratios(mesh, X, states), dX, dx, dtri, dbend, rule=rule,
-                        design_on=on)
+    m = match_design(X, np.stack([np.asarray(s.x) for s in states]), bend, 1e3 * ps,
+                     _volume_ratios(mesh, X, states), dX, dx, dtri, dbend, rule=rule,
+                     design_on=on)
+    return dataclasses.replace(m, state=states[m.state_index],
+                               state_pressure_kPa=1e3 * float(ps[m.state_index]))
 
 
 def _resolved_rule(rule, design_bend_deg):
