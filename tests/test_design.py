@@ -193,6 +193,18 @@ def test_tensor_parameterisation_constraints_and_rank_one(tmp_path):
     assert s["objective"] <= s["objective_initial"]
 
 
+def test_projected_tensor_variables_are_feasible_and_rank_one_at_every_iterate(tmp_path):
+    """The paper's six components through `ProjectedTensor` (no g1/g2 constraints: the nearest
+    rank-one unit-trace tangent tensor): the design is rank one to O(ε²) and improves J."""
+    over = _over("c-shape", design={"parameterisation": "tensor-projected"},
+                 optimiser={"max_iter": 2})
+    s = design.run_design(design.builtin_problem("c-shape", overrides=over), tmp_path,
+                          progress=None)
+    assert s["max_violation"] == 0.0  # no constraints to violate
+    assert s["rank_one_defect_max"] < 1e-5
+    assert s["objective"] < s["objective_initial"]
+
+
 def test_helmholtz_filter_matches_its_fourier_symbol():
     # continuous filter: cos(kx) -> cos(kx) / (1 + r² k²); P1 on a fine sheet is close to it
     m = mesh.flat_sheet(40.0, 4.0, 80, 8)

@@ -18,7 +18,7 @@ from jaxmorph.testing import check_gradient
 
 # Tight Newton tolerances: the finite differences divide the solve error by the step.
 OPTS = S.NewtonOptions(n_steps=4, rtol=1e-13, atol=1e-13, max_iter=30, stall_rtol=1e-7)
-PARAMETERISATIONS = ["tensor", "vector", "double-angle", "angle"]
+PARAMETERISATIONS = ["tensor", "tensor-projected", "vector", "double-angle", "angle"]
 FD_STEPS = (1e-3, 1e-4, 1e-5)
 
 

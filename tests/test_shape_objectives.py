@@ -310,7 +310,8 @@ def test_builtin_cases_use_the_curve_score():
 
 
 def test_bending_start_lays_fibres_along_the_target_bends():
-    """`design.initial = "bending"`: the two-sided layout along the target curve — for the C
+    """`design.initial = "bending"` (and `"bending-mirror"`): the two-sided layout along the
+    target curve — for the C
     (bending towards +x) fibres along the axis on the +x generator and around it on −x, for
     the S the mirrored pair (the layout of benchmarks/reachable_s.py), for a curve given as
     points in another plane the same layout turned with it; the start point of the evaluator;
@@ -326,6 +327,15 @@ def test_bending_start_lays_fibres_along_the_target_bends():
     line0 = np.asarray(m.node_sets["line_0"])
     line180 = np.asarray(m.node_sets["line_180"])
     assert np.allclose(th[line0], 0.0) and np.allclose(th[line180], np.pi / 2)
+    # the mirror layout: the same fibres on the bend's inside and outside, helices of opposite
+    # hand on its flanks — its own mirror image in the bending plane (y -> -y: θ -> -θ)
+    thm = bending_start(c, L, X, mirror=True)
+    np.testing.assert_allclose(thm, np.pi / 4 * (1 - np.cos(phi)) * np.sign(np.sin(phi)),
+                               atol=1e-12)
+    mirror = np.array([np.argmin(np.linalg.norm(X - x * [1, -1, 1], axis=1)) for x in X])
+    flank = np.abs(np.sin(phi)) > 1e-9
+    np.testing.assert_allclose(thm[mirror][flank], -thm[flank], atol=1e-12)
+    assert np.allclose(np.cos(2 * thm[line180]), -1.0)  # ±90°: the one hoop fibre
     s = design.builtin_problem("s-shape", overrides=TINY).objective
     first = X[:, 2] < L / 2
     off = np.abs(X[:, 2] - L / 2) > 1e-9  # the inflection's own ring may take either side

@@ -33,7 +33,8 @@ def register(sub):
                    "(its array shapes must still match)")
     p.add_argument("--max-iter", type=int, help="override optimiser.max_iter")
     p.add_argument("--pressure", type=float, help="override load.pressure_kpa (kPa)")
-    p.add_argument("--parameterisation", choices=("tensor", "vector", "double-angle", "angle"),
+    p.add_argument("--parameterisation",
+                   choices=("tensor", "tensor-projected", "vector", "double-angle", "angle"),
                    help="override design.parameterisation")
     p.add_argument("--batch", metavar="FILE",
                    help="a TOML file of [[variant]] tables, each overriding the case (and -c) "

@@ -12,7 +12,9 @@ length)`.
 
 Parameterisations map nodal design variables `(N, k)` to orientation tensors `(N, 3, 3)` with a
 closed-form vector–Jacobian product for the hand-written adjoint: `TensorComponents` (the
-paper's six components with g1/g2 constraints), `InPlaneVector`, `DoubleAngle`, `Angle`;
+paper's six components with g1/g2 constraints), `ProjectedTensor` (the same six components
+mapped to the nearest rank-one unit-trace tangent tensor: feasible by construction),
+`InPlaneVector`, `DoubleAngle`, `Angle`;
 `orientation(name)` picks one by name; `rank_one_defect(a)` checks a tensor field.
 `HelmholtzFilter` / `helmholtz_filter(mesh, r)`: the optional PDE filter `(r²K + M) x̃ = M x`.
 
@@ -46,6 +48,7 @@ from ._orientation import (
     Angle,
     DoubleAngle,
     InPlaneVector,
+    ProjectedTensor,
     TensorComponents,
     orientation,
     rank_one_defect,
@@ -66,7 +69,7 @@ __all__ = ["CompiledDesign", "DesignSetup", "design_setup", "objective_function"
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",
            "TipTangent", "SectionTangents", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
            "read_curve", "prepare_curve", "target_curve", "section_targets",
-           "PARAMETERISATIONS", "AbstractOrientation", "Angle", "DoubleAngle", "InPlaneVector",
+           "PARAMETERISATIONS", "AbstractOrientation", "Angle", "DoubleAngle", "InPlaneVector", "ProjectedTensor",
            "TensorComponents", "orientation", "rank_one_defect", "HelmholtzFilter",
            "helmholtz_filter", "BUILTIN_CASES", "SCHEMA", "BuiltProblem", "DesignProblem",
            "builtin_problem", "load_problem", "problem_from_dict", "target_centreline",

@@ -9,6 +9,7 @@ autodiff), box bounds, and — for the paper's tensor variables — the constrai
 | name | k | variables | constraints |
 |---|---|---|---|
 | `TensorComponents` | 6 | (a11, a22, a33, a12, a13, a23), projected on the tangent plane | g1 = tr a − 1 ≤ 0, g2 = a_ij² − a_ii a_jj = 0 (paper, model.md §3) |
+| `ProjectedTensor` | 6 | the paper's six components, mapped to the nearest rank-one unit-trace tangent tensor (principal direction of their in-plane part) | none (met by construction) |
 | `InPlaneVector` | 2 | (p, q): n = p e1 + q e2, a = n⊗n / (|n|² + ε²) | none |
 | `DoubleAngle` | 2 | (c, s) ≈ (cos 2θ, sin 2θ), normalised | none |
 | `Angle` | 1 | θ from e1 towards e2 (rad) | none |
@@ -120,6 +121,47 @@ class TensorComponents(AbstractOrientation):
         return jnp.stack([g1] + g2, axis=1)
 
 
+class ProjectedTensor(AbstractOrientation):
+    """The paper's tensor variables with a projection instead of the g1/g2 constraints: the six
+    components `ã` (box bounds as `TensorComponents`) are mapped to the nearest rank-one,
+    unit-trace tensor in the tangent plane — `n⊗n` with `n` the principal direction of the
+    in-plane part `B = [eᵢ·ã·eⱼ]` (nearest in the Frobenius norm: `‖B − n⊗n‖² = ‖B‖² − 2 n·B n
+    + 1`). In double-angle form: `c = e1·ã·e1 − e2·ã·e2`, `s = 2 e1·ã·e2`, and `a` is
+    `DoubleAngle`'s tensor of `(c, s)` (regularised by `ε` where `B` is isotropic, `c = s = 0`),
+    so every iterate is a feasible rank-one fibre field (to `O(ε²/r²)`), which the constrained
+    `TensorComponents` under MMA never reaches (issue 14). The trace and normal components of
+    `ã` do not enter `a`: their gradient is zero and they stay at their start."""
+
+    eps: float = 1e-3
+
+    @property
+    def n_vars(self):
+        return 6
+
+    def _double_angle(self, x, frames):
+        a = TensorComponents(project=False)._raw(x)
+        e1, e2 = frames[:, 0], frames[:, 1]
+        q = lambda u, v: jnp.einsum("ni,nij,nj->n", u, a, v)  # noqa: E731
+        return jnp.stack([q(e1, e1) - q(e2, e2), 2.0 * q(e1, e2)], axis=1)
+
+    def tensor(self, x, frames):
+        return DoubleAngle(self.eps).tensor(self._double_angle(x, frames), frames)
+
+    def tensor_vjp(self, x, frames, a_bar):
+        cs_bar = DoubleAngle(self.eps).tensor_vjp(self._double_angle(x, frames), frames, a_bar)
+        e1, e2 = frames[:, 0], frames[:, 1]
+        o = lambda u, v: jnp.einsum("ni,nj->nij", u, v)  # noqa: E731
+        g = (cs_bar[:, 0, None, None] * (o(e1, e1) - o(e2, e2))
+             + cs_bar[:, 1, None, None] * (o(e1, e2) + o(e2, e1)))  # symmetric
+        return jnp.stack([g[:, i, j] if i == j else 2.0 * g[:, i, j] for i, j in _TRIU], axis=1)
+
+    def bounds(self, n_nodes):
+        return TensorComponents().bounds(n_nodes)
+
+    def from_angle(self, theta, frames):
+        return TensorComponents().from_angle(theta, frames)
+
+
 class InPlaneVector(AbstractOrientation):
     """Constraint-free: `n = p e1 + q e2`, `a = n⊗n / (|n|² + ε²)`; rank one and unit trace for
     `|n| ≫ ε`, and it shrinks smoothly to the matrix-only tensor `a = 0` at `n = 0`."""
@@ -217,6 +259,7 @@ class Angle(AbstractOrientation):
 
 PARAMETERISATIONS = {
     "tensor": TensorComponents,
+    "tensor-projected": ProjectedTensor,
     "vector": InPlaneVector,
     "double-angle": DoubleAngle,
     "angle": Angle,
@@ -224,7 +267,8 @@ PARAMETERISATIONS = {
 
 
 def orientation(name: str, **kwargs) -> AbstractOrientation:
-    """A parameterisation by name: one of `tensor`, `vector`, `double-angle`, `angle`."""
+    """A parameterisation by name: one of `tensor`, `tensor-projected`, `vector`,
+    `double-angle`, `angle`."""
     if name not in PARAMETERISATIONS:
         raise ValueError(f"unknown orientation parameterisation {name!r}; "
                          f"choose one of {sorted(PARAMETERISATIONS)}")

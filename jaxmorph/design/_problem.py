@@ -104,7 +104,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "parameterisation": (str, "vector", tuple(PARAMETERISATIONS)),
         "filter_radius": ((int, float), 0.0, "nonnegative"),
         "initial_angle_deg": ((int, float), 0.0, "finite"),
-        "initial": (str, "uniform", ("uniform", "bending")),
+        "initial": (str, "uniform", ("uniform", "bending", "bending-mirror")),
         "gradient": (str, "autodiff", ("autodiff", "adjoint")),
     },
     "objective": {
@@ -266,8 +266,8 @@ def _cross_checks(p: DesignProblem):
                          f"got {g['kind']!r}")
     if o["kind"] == "saddle" and g["kind"] != "ring":
         raise ValueError("objective.kind: 'saddle' needs geometry.kind = 'ring'")
-    if p.design["initial"] == "bending" and o["kind"] != "centreline":
-        raise ValueError(f"design.initial: 'bending' lays the fibres out along a target curve's "
+    if p.design["initial"].startswith("bending") and o["kind"] != "centreline":
+        raise ValueError(f"design.initial: {p.design['initial']!r} lays the fibres out along a target curve's "
                          f"bends and needs objective.kind = 'centreline', got {o['kind']!r}; use "
                          "'uniform' (design.initial_angle_deg)")
     _check_targets(o)
@@ -544,7 +544,7 @@ def target_curve(objective: dict, length: float, n: int = CURVE_POINTS) -> np.nd
     return prepare_curve(pts, n, float(length) if o["scale_to_length"] else None)
 
 
-def bending_start(objective: dict, length: float, points) -> np.ndarray:
+def bending_start(objective: dict, length: float, points, mirror: bool = False) -> np.ndarray:
     """`(N,)` fibre angles (rad, from the axis e1 towards e2 of the tube's node frames) that
     bend a tube along its target curve: at each node, at arc length `s = clip(z, 0, L)` and angle
     `φ` about the axis, `θ = 45° (1 − cos(φ − φ₀(s)))`, with `φ₀(s)` the direction, in the
@@ -553,7 +553,13 @@ def bending_start(objective: dict, length: float, points) -> np.ndarray:
     of each bend (that side lengthens least) and around it on the outside (which lengthens most):
     the two-sided layout that bends a C, and the S's mirrored pair (benchmarks/README.md, "The
     S's arcs are within reach"). Where the curve is straight, the nearest bend's direction is
-    used. `points` `(N, 3)` reference node coordinates (mm)."""
+    used. `points` `(N, 3)` reference node coordinates (mm).
+
+    `mirror`: `θ = 45° (1 − cos Δ) sign(sin Δ)`, `Δ = φ − φ₀(s)` — the same fibre on the bend's
+    inside and outside, but helices of opposite hand on its two flanks, so that the layout is
+    its own mirror image in the bending plane (`θ(φ₀ + Δ) = −θ(φ₀ − Δ)`; the fibre at `±90°` is
+    the same hoop fibre): it bends without twisting, where the plain layout's one-handed
+    helices twist the tube (33° for the S at 60 kPa)."""
     X = np.asarray(points, float)
     L = float(length)
     c = target_curve(objective, L)
@@ -577,7 +583,9 @@ def bending_start(objective: dict, length: float, points) -> np.ndarray:
     s = np.clip(X[:, 2], 0.0, L)
     j = np.clip(np.rint(s / L * (len(c) - 1)).astype(int), 0, len(c) - 1)
     phi = np.arctan2(X[:, 1], X[:, 0])
-    return np.pi / 4 * (1.0 - np.cos(phi - phi0_c[j]))
+    d = phi - phi0_c[j]
+    theta = np.pi / 4 * (1.0 - np.cos(d))
+    return theta * np.sign(np.sin(d)) if mirror else theta
 
 
 def section_targets(objective: dict, length: float, s) -> np.ndarray:

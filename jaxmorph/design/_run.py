@@ -90,10 +90,11 @@ def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
     N, k = m.n_nodes, par.n_vars
     lo, up = par.bounds(N)
     lower, upper = jnp.ravel(lo), jnp.ravel(up)
-    if problem.design["initial"] == "bending":  # the two-sided layout along the target
+    if problem.design["initial"].startswith("bending"):  # the two-sided layout along the target
         from ._problem import bending_start
 
-        theta = jnp.asarray(bending_start(problem.objective, problem.geometry["length"], m.points))
+        theta = jnp.asarray(bending_start(problem.objective, problem.geometry["length"], m.points,
+                                          mirror=problem.design["initial"] == "bending-mirror"))
     else:
         theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
     x0 = jnp.clip(jnp.ravel(par.from_angle(theta, b.frames)), lower, upper)
