@@ -22,11 +22,12 @@ from jaxmorph.testing import check_gradient
 
 # the tiny tube at the load case its thresholds were measured at (40 kPa, tip weight 1; the
 # c-shape case itself now designs at 60 kPa with tip weight 10 on a slender tube)
-# The uniform axial start, the one the reductions below were measured from (the S and 3-D C
-# cases now start from the bending layout, `design.bending_start`, tested on its closed forms in
+# The uniform axial start and the unscored sections, the ones the reductions below were measured
+# from (the S and 3-D C cases now start from the bending layout, `design.bending_start`, tested on its closed forms in
 # test_shape_objectives.py and measured at the default resolution in benchmarks/README.md).
 TINY_TUBE = {"geometry": {"length": 24.0, "radius": 4.0, "n_circ": 6},
-             "load": {"pressure_kpa": 40.0}, "objective": {"weight_tangent": 1.0},
+             "load": {"pressure_kpa": 40.0},
+             "objective": {"weight_tangent": 1.0, "weight_sections": 0.0},
              "newton": {"n_steps": 3}, "design": {"initial": "uniform"}}
 TINY_RING = {"geometry": {"major_radius": 16.0, "minor_radius": 4.0, "n_major": 12, "n_minor": 6},
              "newton": {"n_steps": 3}}

@@ -406,25 +406,28 @@ BUILTIN_CASES: dict[str, dict] = {
                 "optimiser": {"method": "gcmma", "max_iter": 200}},
     # The S and the 3-D C have the C's curvature (0.75°/mm), out of reach of the 80 × 8 mm tube
     # at 40 kPa: they use the C's tube and load case (benchmarks/README.md, "The other cases").
-    # The S starts from the two-sided layout along its arcs (`initial = "bending"`): from the
-    # uniform start GCMMA ends in a shearing local minimum (sections 7.7° / 7.5°, RMS 0.53 mm);
-    # from the bending one it reaches RMS 0.13 mm with the sections at 23.4° / 23.3°
-    # (benchmarks/README.md, "The S's arcs are within reach").
+    # The S starts from the two-sided layout along its arcs, mirror-symmetric in each bending
+    # plane (`initial = "bending-mirror"`), and scores its sections' directions
+    # (`weight_sections = 100`): from the uniform start GCMMA ends in a shearing local minimum
+    # (sections 7.7° / 7.5°), from the chiral bending start the sections turn 23.4° / 23.3° and
+    # the tube twists 33°; mirror + sections: 27.5° / 27.1°, twist −0.3°, RMS 0.62 mm
+    # (benchmarks/README.md, "A mirror-symmetric bending start").
     "s-shape": {"name": "s-shape", "description": "tube bending into an S: two opposite arcs",
                 "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
-                "design": {"initial": "bending"},
+                "design": {"initial": "bending-mirror"},
                 "load": {"pressure_kpa": 60.0},
                 "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0,
-                              "weight_tangent": 10.0},
+                              "weight_tangent": 10.0, "weight_sections": 100.0},
                 "optimiser": {"method": "gcmma", "max_iter": 200}},
-    # bending start too: J 0.512 -> 0.371, RMS 0.77 -> 0.43 mm, halves 16.2°/30.3° -> 29.2°/23.0°
+    # the S's recipe too: halves 16.2°/30.3° (uniform start), 29.2°/23.0° (bending start, twist
+    # 45°), 29.5°/28.0° (mirror start, sections ×100; twist 17.8°, RMS 0.69 mm)
     "c-shape-3d": {"name": "c-shape-3d",
                    "description": "3D C: the bending plane turns from xz to yz at mid-length",
                    "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
-                   "design": {"initial": "bending"},
+                   "design": {"initial": "bending-mirror"},
                    "load": {"pressure_kpa": 60.0},
                    "objective": {"kind": "centreline", "curve": "3d-c", "angle_deg": 60.0,
-                                 "weight_tangent": 10.0},
+                                 "weight_tangent": 10.0, "weight_sections": 100.0},
                    "optimiser": {"method": "gcmma", "max_iter": 200}},
     "ring-saddle": {"name": "ring-saddle", "description": "a torus inflating into a saddle (seed S6)",
                     "geometry": {"kind": "ring"}, "objective": {"kind": "saddle", "height": 3.0},
