@@ -14,14 +14,14 @@ of the geometry when the pattern names no design that still exists. The load is 
 pressure, or, where the matched state lies near or past the print's pressure maximum (where a
 slightly changed pattern has no equilibrium at that pressure), by the matched state's cavity
 volume (`control="auto"`; `sensitivity.volume_equilibrium`, the pressure solved for).
-Gradients by reverse-mode autodiff through the smooth threshold, the reaction–diffusion steps and the implicit-differentiation
-VJP of the shell equilibrium (`PatternForward`); MMA (`optim.MMA`, host loop with a checkpoint
-per iteration, `resume`).
+Gradients by reverse-mode autodiff through the smooth threshold, the reaction–diffusion steps
+and the implicit-differentiation VJP of the shell equilibrium (`PatternForward`); MMA
+(`optim.MMA`, host loop with a checkpoint per iteration, `resume`).
 
 The improvement is reported for the *printed* (0/1) pattern: before = the pattern directory's
 own phase; after = the 50 % threshold (`turing.threshold`) of the refined field, and also of
 that field run on to a steady state with the refined fibres (`steady`), each inflated with the
-two Neo-Hookean materials (Newton from scratch, not the smooth model).
+two Neo-Hookean materials (Newton from the print's matched state, not the smooth model).
 """
 
 from __future__ import annotations
@@ -200,7 +200,8 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     `method` `"mma"` or `"gcmma"` (conservative inner loop: monotone, more evaluations);
     `control` how the load is held (`CONTROLS`: `"pressure"`; `"volume"`, the matched state's
     cavity volume, pressure solved for; `"auto"`, volume where the matched state lies near or
-    past the print's pressure maximum — `verification_load`); `resume` continue from `out_dir/refine_checkpoint.npz`.
+    past the print's pressure maximum — `verification_load`); `resume` continue from
+    `out_dir/refine_checkpoint.npz`.
 
     **Writes** a pattern directory (`turing.write_pattern`: `pattern.npz`/`.vtu` with U, V,
     phase, the refined `fibre` and `rotation_deg`, `pattern_unrolled.png`, `s5_histogram.png`,
@@ -218,9 +219,7 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
         raise ValueError(f"move must lie in (0, 1], got {move!r}")
     if method not in ("mma", "gcmma"):
         raise ValueError(f"method must be 'mma' or 'gcmma', got {method!r}")
-    if control not in CONTROLS:
-        raise ValueError(f"control must be one of {', '.join(map(repr, CONTROLS))}, got "
-                         f"{control!r}")
+    _check_control(control)
     if control == "volume" and pressure_kpa is not None:
         raise ValueError("control='volume' holds the matched state's cavity volume: it needs "
                          "the matched load, not a given pressure (drop --pressure, or use "
@@ -320,6 +319,12 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     return summary
 
 
+def _check_control(control):
+    if control not in CONTROLS:
+        raise ValueError(f"control must be one of {', '.join(map(repr, CONTROLS))}, got "
+                         f"{control!r}")
+
+
 class RefineSolveError(ValueError):
     """An evaluation's shell equilibrium did not converge; the message says which, at what
     load, and where the checkpoint is."""
@@ -344,9 +349,7 @@ def verification_load(mesh, phase, meta, *, thickness=1.0, stiff=materials.STIFF
     the volume otherwise. A matched state past a fold of the print's volume (reached by arc
     length only) is refused under either control. `progress(str)` gets one line per decision."""
     say = progress if progress is not None else (lambda s: None)
-    if control not in CONTROLS:
-        raise ValueError(f"control must be one of {', '.join(map(repr, CONTROLS))}, got "
-                         f"{control!r}")
+    _check_control(control)
     if pressure_kpa is not None:
         return {"pressure_kPa": float(pressure_kpa), "source": "given", "control": "pressure"}
     target = pattern_design(meta)
