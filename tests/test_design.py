@@ -136,6 +136,12 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert design.run_design(short, tmp_path / "short", progress=None, evaluator=ev)["iterations"] == 2
     longer = design.run_design(p, tmp_path / "short", resume=True, progress=None, evaluator=ev)
     assert longer["iterations"] == 3 and longer["objective"] == full["objective"]
+    # the absolute objective-change test reaches the run (`[optimiser] fatol`, mm²): a change
+    # below 1e9 mm² ends it after one iteration, converged; without it the budget ends it
+    loose = design.builtin_problem("c-shape", overrides=_over(
+        "c-shape", optimiser={"max_iter": 3, "ftol": 0.0, "fatol": 1e9}))
+    s1 = design.run_design(loose, tmp_path / "loose", progress=None, evaluator=ev)
+    assert s1["iterations"] == 1 and s1["converged"] and not full["converged"]
     # (the resumed runs continue the warm-start chain from warm_start.npz: without it the
     # equilibria after the restart would start cold and differ in the last bits)
     # A warm start (the default `[newton] warm_start`): the same objective and gradient as a
@@ -321,6 +327,31 @@ n_steps = 3
     assert "invalid TOML" in capsys.readouterr().err
     assert cli_main(["design", "banana", "-o", str(tmp_path / "x")]) == 1
     assert "built-in cases" in capsys.readouterr().err
+
+
+def test_trial_points_start_from_the_current_iterate():
+    # GCMMA's trials (`value`) warm start from the last full evaluation (the iterate), never from
+    # each other: a near trial gives the same J, bit for bit, after a far one as alone; the
+    # accepted point's `value_and_grad` reuses its trial's solve and moves the warm start there
+    p = design.builtin_problem("c-shape", overrides=_over("c-shape"))
+    ev = design.DesignEvaluator(p)
+    x0 = ev.x0
+    far = jnp.clip(x0 + 0.6, ev.lower, ev.upper)
+    near = jnp.clip(x0 + 0.01, ev.lower, ev.upper)
+    ev.value_and_grad(x0)
+    anchor = np.asarray(ev.warm_state()[0])
+    alone = float(ev.value(near))
+    np.testing.assert_array_equal(ev.warm_state()[0], anchor)
+    ev.value(far)
+    np.testing.assert_array_equal(ev.warm_state()[0], anchor)
+    n = ev.n_evals
+    assert float(ev.value(near)) == alone  # solved again (the far trial was the last solve)
+    assert ev.n_evals == n + 1
+    n = ev.n_evals
+    ev.value_and_grad(near)  # accepted: no new solve, the warm start moves to its state
+    assert ev.n_evals == n
+    np.testing.assert_array_equal(ev.warm_state()[0], np.asarray(ev.last.x))
+    assert float(np.abs(ev.warm_state()[0] - anchor).max()) > 0
 
 
 def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):

@@ -95,6 +95,27 @@ def test_stopping_rules():
     assert int(sol.iterations) == 2 and not bool(sol.converged)
 
 
+def test_absolute_objective_change_ends_a_run_falling_to_zero():
+    # Adam on a quadratic whose minimum is 0: f falls by factors, so no relative change is ever
+    # below 1e-4 within the budget; the absolute part (1e-8) stops it at the first iterate with
+    # |f_k - f_{k-1}| <= 1e-4 |f_{k-1}| + 1e-8
+    def quad(x):
+        return jnp.sum((x - jnp.arange(1.0, 5.0)) ** 2)
+
+    kw = dict(method="adam", options={"learning_rate": 0.1}, max_iter=300, kkt_tol=0.0, ftol=1e-4)
+    rel = minimize(quad, jnp.full(4, 3.0), 0.0, 6.0, **kw)
+    assert int(rel.iterations) == 300 and not bool(rel.converged) and float(rel.f) < 1e-12
+    sol = minimize(quad, jnp.full(4, 3.0), 0.0, 6.0, fatol=1e-8, **kw)
+    n = int(sol.iterations)
+    f = np.asarray(sol.state.history.f)
+    assert bool(sol.converged) and n < 300
+    tol = lambda k: 1e-4 * abs(f[k - 1]) + 1e-8  # noqa: E731
+    assert abs(f[n] - f[n - 1]) <= tol(n)
+    assert all(abs(f[k] - f[k - 1]) > tol(k) for k in range(1, n))
+    with pytest.raises(ValueError, match="fatol must be >= 0"):
+        Stopping(fatol=-1.0)
+
+
 def test_jac_true_and_vmap_over_starts():
     def obj(x):
         return beam_objective(x), jnp.full(5, 0.0624)

@@ -141,6 +141,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         # default (`design._run.ASYMIN`)
         "asymin": ((int, float), 0.0, "fraction_or_zero"),
         "ftol": ((int, float), 1e-4, "nonnegative"),
+        # the absolute part of the objective-change test (the objective's units; mm² for the
+        # shape objectives): |J_k - J_{k-1}| <= ftol |J_{k-1}| + fatol (`optim.Stopping`)
+        "fatol": ((int, float), 0.0, "nonnegative"),
         "learning_rate": ((int, float), 0.05, "positive"),
         "checkpoint_every": (int, 2, "n>=0"),
     },
@@ -386,6 +389,13 @@ def load_problem(path, base: str | None = None) -> DesignProblem:
 # ---------------------------------------------------------------------------------------------
 # Built-in cases (the paper's C, S, 3D C and ring, and a twist)
 
+# Every built-in case designs to convergence: GCMMA until the objective (mm²) changes by less
+# than 1e-4 of itself plus 1e-4 mm² (a hundredth of a millimetre squared) in one iteration. The
+# shape objectives fall towards zero by factors, so the relative part alone is never met (the
+# C: 0.4 %/iteration at J = 0.006 mm² after 800 iterations); the iteration count is a cap, not
+# the stop (benchmarks/README.md, "Every case to convergence").
+CONVERGE_GCMMA = {"method": "gcmma", "max_iter": 1000, "ftol": 1e-4, "fatol": 1e-4}
+
 BUILTIN_CASES: dict[str, dict] = {
     "c-shape": {"name": "c-shape", "description": "tube bending into a C in the xz plane (seed S5)",
                 # the load case from the physics (benchmarks/README.md, "reachable bend"): a
@@ -397,13 +407,14 @@ BUILTIN_CASES: dict[str, dict] = {
                 # cut along alternating diagonals: the uniform cut is handed and bends the tube
                 # out of its plane (`mesh.closed_tube`); measured 55.5° against 47.8°.
                 # GCMMA: MMA ends in a two-cycle (J 9.87 <-> 11.77 at n_circ 12), GCMMA's
-                # conservative steps descend monotonically: 59.4°, RMS 0.47 mm in 200
-                # iterations (benchmarks/README.md, "Issue 14 item 2").
+                # conservative steps do not: 59.4°, RMS 0.47 mm in 200 iterations
+                # (benchmarks/README.md, "Issue 14 item 2"), converged: "Every case to
+                # convergence".
                 "geometry": {"length": 80.0, "radius": 5.0, "diagonals": "alternate"},
                 "load": {"pressure_kpa": 60.0},
                 "objective": {"kind": "centreline", "curve": "arc", "angle_deg": 60.0,
                               "weight_tangent": 10.0},
-                "optimiser": {"method": "gcmma", "max_iter": 200}},
+                "optimiser": dict(CONVERGE_GCMMA)},
     # The S and the 3-D C have the C's curvature (0.75°/mm), out of reach of the 80 × 8 mm tube
     # at 40 kPa: they use the C's tube and load case (benchmarks/README.md, "The other cases").
     # The S starts from the two-sided layout along its arcs, mirror-symmetric in each bending
@@ -418,7 +429,7 @@ BUILTIN_CASES: dict[str, dict] = {
                 "load": {"pressure_kpa": 60.0},
                 "objective": {"kind": "centreline", "curve": "s", "angle_deg": 30.0,
                               "weight_tangent": 10.0, "weight_sections": 100.0},
-                "optimiser": {"method": "gcmma", "max_iter": 200}},
+                "optimiser": dict(CONVERGE_GCMMA)},
     # the S's recipe too: halves 16.2°/30.3° (uniform start), 29.2°/23.0° (bending start, twist
     # 45°), 29.5°/28.0° (mirror start, sections ×100; twist 17.8°, RMS 0.69 mm)
     "c-shape-3d": {"name": "c-shape-3d",
@@ -428,13 +439,13 @@ BUILTIN_CASES: dict[str, dict] = {
                    "load": {"pressure_kpa": 60.0},
                    "objective": {"kind": "centreline", "curve": "3d-c", "angle_deg": 60.0,
                                  "weight_tangent": 10.0, "weight_sections": 100.0},
-                   "optimiser": {"method": "gcmma", "max_iter": 200}},
+                   "optimiser": dict(CONVERGE_GCMMA)},
     "ring-saddle": {"name": "ring-saddle", "description": "a torus inflating into a saddle (seed S6)",
                     "geometry": {"kind": "ring"}, "objective": {"kind": "saddle", "height": 3.0},
-                    "optimiser": {"method": "gcmma", "max_iter": 100}},  # 2.97 of 3 mm
+                    "optimiser": dict(CONVERGE_GCMMA)},
     "twist": {"name": "twist", "description": "tube twisting its tip about the axis",
               "objective": {"kind": "twist", "angle_deg": 30.0},
-              "optimiser": {"method": "gcmma", "max_iter": 40}},  # 30.003° (benchmarks)
+              "optimiser": dict(CONVERGE_GCMMA)},
 }
 
 # --quick: coarse meshes, few iterations (< 3 min on 2 cores); the tests use the same sizes.

@@ -327,6 +327,7 @@ class DesignEvaluator:
         self.pending_x = x  # the design being evaluated (for the diagnosis of a failed solve)
         sv = self._solved_at(x)
         self.last = sv["state"]
+        self.guess = (sv["state"], True)  # the next solves start here (also when reused)
         if sv["result"] is None:  # else: e.g. the optimiser's start point, evaluated again
             f, g = self._gradient(sv["a"], sv["xf"], sv["state"], sv["fact"], self.params,
                                   self.model, self.solver, self.built.objective,
@@ -339,11 +340,23 @@ class DesignEvaluator:
 
     def value(self, x):
         """`J` alone (the nonlinear solve, no adjoint): for trial points an optimiser may reject
-        (GCMMA's inner iterations); a `value_and_grad` at the same `x` reuses the solve."""
+        (GCMMA's inner iterations); a `value_and_grad` at the same `x` reuses the solve.
+
+        A trial does not move the warm start: every trial starts from the equilibrium of the
+        last `value_and_grad` (the optimiser's current iterate), as the compiled loop's carry
+        does. Chained from trial to trial, a far trial's equilibrium was handed on to the
+        shorter steps after it, whose Newton solves then converged to another equilibrium
+        than the current iterate's: they never passed GCMMA's conservativity test (20 of the
+        C's first 160 iterations exhausted the inner loop, 21 raised J; now none;
+        benchmarks/README.md, "Every case to convergence")."""
         with self._on_device():
             x = self._commit(x)
             self.pending_x = x
-            sv = self._solved_at(x)
+            guess = self.guess
+            try:
+                sv = self._solved_at(x)
+            finally:
+                self.guess = guess
             self.last = sv["state"]
             return self._objective(sv["state"], self.params, sv["a"], self.built.objective)
 
@@ -506,9 +519,11 @@ ASYMIN = {"mma": 1e-3, "gcmma": 0.01}
 
 
 def make_stopping(problem: DesignProblem) -> optim.Stopping:
-    """The design runs' stopping rules: `[optimiser] max_iter` and `ftol`, KKT residual 1e-9."""
+    """The design runs' stopping rules: `[optimiser] max_iter`, `ftol` and `fatol`, KKT
+    residual 1e-9."""
     o = problem.optimiser
-    return optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]))
+    return optim.Stopping(max_iter=int(o["max_iter"]), kkt_tol=1e-9, ftol=float(o["ftol"]),
+                          fatol=float(o["fatol"]))
 
 
 def make_optimiser(problem: DesignProblem, constrained: bool):

@@ -27,8 +27,10 @@ class Stopping(eqx.Module):
 
     - `max_iter = 100`: iteration cap.
     - `kkt_tol = 1e-6`: KKT residual norm at or below this.
-    - `ftol = 0.0`: relative objective change |f_k - f_{k-1}| <= ftol * max(|f_{k-1}|, 1e-30)
-      while the constraint violation is <= `feas_tol` (0 disables).
+    - `ftol = 0.0`, `fatol = 0.0`: objective change |f_k - f_{k-1}| <= ftol * |f_{k-1}| + fatol
+      (relative and absolute, in the objective's units) while the constraint violation is
+      <= `feas_tol` (both 0 disables). The absolute part ends runs whose objective falls
+      towards zero by factors, where no relative change ever gets small.
     - `feas_tol = 1e-6`.
     """
 
@@ -36,18 +38,20 @@ class Stopping(eqx.Module):
     kkt_tol: float = 1e-6
     ftol: float = 0.0
     feas_tol: float = 1e-6
+    fatol: float = 0.0
 
     def __check_init__(self):
         if not (isinstance(self.max_iter, int) and self.max_iter >= 0):
             raise ValueError(f"Stopping: max_iter must be an int >= 0, got {self.max_iter!r}")
-        for name in ("kkt_tol", "ftol", "feas_tol"):
+        for name in ("kkt_tol", "ftol", "feas_tol", "fatol"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"Stopping: {name} must be >= 0, got {getattr(self, name)}")
 
     def converged(self, state: OptState) -> Bool[Array, ""]:
         by_kkt = state.kkt <= self.kkt_tol
-        rel = jnp.abs(state.ev.f - state.f_prev) / jnp.maximum(jnp.abs(state.f_prev), 1e-30)
-        by_f = (self.ftol > 0) & (state.iteration > 0) & (rel <= self.ftol) & (
+        change = jnp.abs(state.ev.f - state.f_prev)
+        small = change <= self.ftol * jnp.maximum(jnp.abs(state.f_prev), 1e-30) + self.fatol
+        by_f = ((self.ftol > 0) | (self.fatol > 0)) & (state.iteration > 0) & small & (
             state.violation <= self.feas_tol
         )
         return by_kkt | by_f
@@ -259,7 +263,7 @@ def make_fun(objective: Callable, constraints: Callable | None = None, jac: bool
 
 def minimize(objective: Callable, x0, lower=None, upper=None, *, constraints=None,
              method="mma", jac: bool = False, max_iter: int = 100, kkt_tol: float = 1e-6,
-             ftol: float = 0.0, loop: str = "jit", callback=None, checkpoint=None,
+             ftol: float = 0.0, fatol: float = 0.0, loop: str = "jit", callback=None, checkpoint=None,
              checkpoint_every: int = 0, resume: bool = False, options: dict | None = None
              ) -> Solution:
     """Minimise `objective` subject to `constraints(x) <= 0` and `lower <= x <= upper`.
@@ -270,7 +274,7 @@ def minimize(objective: Callable, x0, lower=None, upper=None, *, constraints=Non
     - `x0 (n,)`; `lower, upper`: scalars or `(n,)` (MMA and GCMMA need finite bounds).
     - `method`: "mma", "gcmma", "adam", "lbfgs", ... (see `make_optimiser`), an optax
       transformation or an optimiser instance; `options`: its hyper-parameters.
-    - `max_iter`, `kkt_tol`, `ftol`: `Stopping` rules.
+    - `max_iter`, `kkt_tol`, `ftol`, `fatol`: `Stopping` rules.
     - `loop`: "jit" (one `lax.while_loop` under `jit`) or "host" (Python loop over a jitted
       step; needed for `callback` and checkpoints).
     - `callback(state)`, `checkpoint`, `checkpoint_every`, `resume`: see `run_host`.
@@ -280,7 +284,7 @@ def minimize(objective: Callable, x0, lower=None, upper=None, *, constraints=Non
     opt = make_optimiser(method, options)
     # validate bounds eagerly: inside jit the values are tracers and cannot be checked
     x0, lower, upper = check_bounds(x0, lower, upper, opt.requires_finite_bounds, "minimize: ")
-    stop = Stopping(max_iter=max_iter, kkt_tol=kkt_tol, ftol=ftol)
+    stop = Stopping(max_iter=max_iter, kkt_tol=kkt_tol, ftol=ftol, fatol=fatol)
     fun = make_fun(objective, constraints, jac)
     host_only = callback is not None or checkpoint is not None or resume or checkpoint_every
     if loop not in ("jit", "host"):
