@@ -173,3 +173,37 @@ def test_refine_bad_input(pattern_dir, tmp_path, capsys):
     # no design directory recorded and no problem given: a clear error from the CLI
     assert main(["refine", str(d), "-o", str(tmp_path / "o2"), "--quiet"]) == 1
     assert "--case" in capsys.readouterr().err
+
+
+def test_gcmma_trials_start_from_the_accepted_iterate(monkeypatch):
+    # Under GCMMA the evaluations of an outer iteration are trials: each warm starts from the
+    # accepted iterate's state (set by the per-iteration callback), never from another trial's;
+    # under MMA each evaluation is the next iterate and starts from the previous one
+    from jaxmorph.refine import _run
+
+    seen = []
+
+    def fake(fwd, z, guess):
+        seen.append(guess)
+        return float(jnp.sum(z * z)), 2 * z, ("state at", float(z[0]))
+
+    monkeypatch.setattr(_run, "value_and_grad", fake)
+
+    class At:  # an optimiser state: its `x`
+        def __init__(self, v):
+            self.x = np.full(2, v)
+
+    ev = _run._Evaluations(None, None, guess="matched", anchored=True)
+    for v in (0.0, 1.0, 2.0):  # the start point, then two trials of iteration 1
+        ev(np.full(2, v))
+    assert ev.accept(At(2.0)) is False  # the last trial accepted
+    ev(np.full(2, 3.0))
+    assert seen == ["matched", ("state at", 0.0), ("state at", 0.0), ("state at", 2.0)]
+    ev.accept(At(9.0))  # a point not evaluated last (GCMMA stayed put): the anchor stays
+    ev(np.full(2, 4.0))
+    assert seen[-1] == ("state at", 2.0)
+    seen.clear()
+    ev = _run._Evaluations(None, None, guess="matched")
+    for v in (0.0, 1.0, 2.0):
+        ev(np.full(2, v))
+    assert seen == ["matched", ("state at", 0.0), ("state at", 1.0)]

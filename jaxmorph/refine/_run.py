@@ -158,17 +158,34 @@ def printed_error(fwd: PatternForward, phase, tip_ring, guess=None):
 
 
 class _Evaluations:
-    """Host side of the objective: `(J, dJ/dz)` with the previous state as Newton's warm
-    start, and a record of every evaluation (the best one is kept: MMA is not monotone)."""
+    """Host side of the objective: `(J, dJ/dz)` warm started from the current iterate's state,
+    and a record of every evaluation (the best one is kept: MMA is not monotone).
 
-    def __init__(self, fwd: PatternForward, progress, guess=None):
+    Under MMA every evaluation is the next iterate, so each starts from the previous one. Under
+    GCMMA (`anchored`) the evaluations of one outer iteration are trials: each starts from the
+    last accepted iterate's state (`accept`, the optimiser's per-iteration callback), never
+    from another trial's, whose equilibrium may be another one than the iterate's (as in the
+    design runner, `DesignEvaluator.value`)."""
+
+    def __init__(self, fwd: PatternForward, progress, guess=None, anchored=False):
         self.fwd, self.guess, self.progress = fwd, guess, progress
+        self.anchored = bool(anchored)
         self.records, self.best = [], None
+        self._last = None  # (z bytes, state) of the last evaluation
         self.t0 = time.perf_counter()
 
+    def accept(self, opt_state):
+        """After an outer iteration: the accepted point's state is the next warm start."""
+        if self._last is not None and self._last[0] == np.asarray(opt_state.x).tobytes():
+            self.guess = self._last[1]
+        return False
+
     def __call__(self, z):
+        z = np.asarray(z, np.float64)
         f, g, state = value_and_grad(self.fwd, jnp.asarray(z), self.guess)
-        self.guess = state
+        self._last = (z.tobytes(), state)
+        if not self.anchored or not self.records:  # (the first: the start point, an iterate)
+            self.guess = state
         f = float(f)
         self.records.append((f, time.perf_counter() - self.t0))
         if self.best is None or f < self.best[0]:
@@ -253,11 +270,12 @@ def refine_pattern(pattern_dir, out_dir, *, problem: DesignProblem | None = None
     before, _ = printed_error(fwd, phase0, tip, guess)
     say(f"printed pattern before: J {before['J']:.4f}, centreline RMS {before['rms_mm']:.3f} mm, "
         f"bend {before['bend_deg']:.2f}°  ({fwd.n_steps} RD steps per evaluation)")
-    ev = _Evaluations(fwd, progress, guess)
+    ev = _Evaluations(fwd, progress, guess, anchored=method == "gcmma")
     lim = np.radians(max_angle_deg)
     try:
         sol = optim.minimize(ev.objective, jnp.zeros(mesh.n_nodes), -lim, lim, jac=True,
                              method=method, max_iter=int(iterations), loop="host",
+                             callback=ev.accept if ev.anchored else None,
                              checkpoint=out / CHECKPOINT, checkpoint_every=1, resume=resume,
                              options={"move": float(move)})
     except Exception as e:
