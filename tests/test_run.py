@@ -38,7 +38,7 @@ thickness = 0.5
 
 def test_config_defaults_quick_and_errors(tmp_path):
     c = pipeline.config_from_dict("c-shape")
-    assert c.pattern["l"] == 0.1 and c.pattern["refine"] == 0 and c.verify["steps"] == 8
+    assert c.pattern["l"] == 0.05 and c.pattern["refine"] == "auto" and c.verify["steps"] == 8
     q = pipeline.config_from_dict("c-shape", quick=True)
     assert q.pattern["refine"] == 2 and q.pattern["l"] == 0.05 and q.verify["steps"] == 4
     assert q.problem.optimiser["max_iter"] == 60  # the design stage's own quick settings (QUICK_CASE)
@@ -51,6 +51,8 @@ def test_config_defaults_quick_and_errors(tmp_path):
                      ({"verify": {"control": "force"}}, "verify.control"),
                      ({"pattern": {"fraction": 1.5}}, "pattern.fraction"),
                      ({"pattern": {"t_min": 9000.0}}, "pattern.t_min"),
+                     ({"pattern": {"refine": "some"}}, "pattern.refine: must be >= 0 or 'auto'"),
+                     ({"pattern": {"refine": -1}}, "pattern.refine"),
                      ({"verify": {"compare_design": 1}}, "verify.compare_design"),
                      ({"verify": {"match_rule": "volume"}}, "verify.match_rule"),
                      ({"geometry": {"n_circ": 3}}, "geometry.n_circ"),

@@ -205,3 +205,34 @@ def test_pattern_refine_auto_resolves_the_stripe_period(tmp_path):
     assert edge / 2.0**k <= period / 6.0 < edge / 2.0**(k - 1) and k >= 1
     assert _coarseness(tmp_path, model, k) is None
     assert f"add --refine {k}" in _coarseness(tmp_path, model, k - 1)
+
+
+def test_default_anisotropy_forms_aligned_stripes_on_the_quick_c_layout(tmp_path):
+    # The pattern stage's default l (turing.PATTERN_L = 0.05) on the quick C-shape tube's
+    # two-sided bending layout (what its designs resemble): stripes along the fibres. With the
+    # former default 0.1 the same run is poorly aligned (order 0.64, period 9.3 mm), and on the
+    # optimised C and S designs no pattern forms at all (benchmarks/README.md, "The pattern
+    # stage's defaults"); the Figure S2 study keeps its 0.1.
+    from jaxmorph import design
+    from jaxmorph.design._problem import bending_start
+
+    p = design.builtin_problem("c-shape", quick=True)
+    b = p.build()
+    theta = bending_start(p.objective, p.geometry["length"], np.asarray(b.mesh.points))
+    f = np.asarray(b.frames)
+    T.write_design(tmp_path / "d", b.mesh,
+                   fibre=np.cos(theta)[:, None] * f[:, 0] + np.sin(theta)[:, None] * f[:, 1])
+    order = {}
+    for name, extra in (("default", []), ("0.1", ["--l", "0.1"])):
+        out = tmp_path / name
+        assert main(["pattern", str(tmp_path / "d"), "-o", str(out), "--refine", "2",
+                     "--quiet"] + extra) == 0
+        s5 = json.loads((out / "stats.json").read_text())["s5"]
+        order[name] = s5["order_parameter"]
+        if name == "default":
+            assert s5["order_parameter"] > 0.85 and s5["fraction_within_15deg"] > 0.8, s5
+            assert 3.5 < s5["stripe_period_mm"] < 5.0, s5
+            meta = json.loads((out / "stats.json").read_text())["model"]["diffusion"]
+            assert meta["l_u"] == meta["l_v"] == T.PATTERN_L == 0.05
+    assert order["0.1"] < order["default"] - 0.15, order
+    assert float(T.STUDY_BASE.diffusion.l_u) == 0.1

@@ -17,7 +17,8 @@ def register(sub):
         "  jaxmorph pattern study -o OUT Figure S2: original / smaller w / larger w / smaller b_u "
         "on a tube\n                                section with a helical field; OUT receives one "
         "pattern directory\n                                per panel, study.png and study.json\n\n"
-        "Model: seed S4 parameters except l_u = l_v = --l (default 0.1, seed 1); Eq. 12 read as\n"
+        "Model: seed S4 parameters except l_u = l_v = --l (default 0.05, the study 0.1; seed 1);\n"
+        "Eq. 12 read as "
         "L = l^2, W = (w_s w)^2 ('lateral', default) or as printed, L = l^2 W ('literal').\n"
         "One model length unit = --length-unit mm (default 10: stripe period ≈ 4-5 mm). The study\n"
         "uses the same model options as panel (a) and reports per panel the stripe period, the\n"
@@ -34,10 +35,12 @@ def register(sub):
     p.add_argument("--reading", choices=("lateral", "literal"), default="lateral",
                    help="reading of Eq. 12 (default lateral; literal is isotropic for l = 1)")
     p.add_argument("--w", type=float, default=0.05, help="lateral diffusion magnitude w (0.05)")
-    p.add_argument("--l", type=float, default=0.1,
-                   help="anisotropy magnitude l_u = l_v (default 0.1; the seed's 1 makes the "
-                   "longitudinal diffusion 800-20000x the lateral one under the lateral reading, "
-                   "and then stripes only form where the fibres fit the surface's boundaries)")
+    p.add_argument("--l", type=float, default=None,
+                   help="anisotropy magnitude l_u = l_v (default 0.05 for a design, 0.1 for the "
+                   "study: with 0.1 no pattern forms on the built-in C and S designs, quick or "
+                   "default; the seed's 1 makes the longitudinal diffusion 800-20000x the "
+                   "lateral one under the lateral reading, and then stripes only form where the "
+                   "fibres fit the surface's boundaries)")
     p.add_argument("--length-unit", type=float, default=10.0,
                    help="mm per model length unit (default 10: period ≈ 4 mm)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial noise (default 0)")
@@ -69,6 +72,8 @@ def run(args):
     from .. import turing
 
     progress = None if args.quiet else True
+    if args.l is None:
+        args.l = float(turing.STUDY_BASE.diffusion.l_u) if args.target == "study" else turing.PATTERN_L
     model = turing.TuringModel(
         diffusion=turing.Diffusion(l_u=args.l, l_v=args.l, w=args.w, reading=args.reading),
         length_unit=args.length_unit)
@@ -125,25 +130,27 @@ def _edge_and_period(design_dir, model):
 
 
 def _levels_needed(design_dir, model):
-    """Midpoint subdivisions for ≥ 6 mesh edges per expected stripe period (0 if unreadable)."""
-    ep = _edge_and_period(design_dir, model)
-    if ep is None:
+    """`turing.refine_levels` of the design's mesh (0 if unreadable: make_pattern reports it)."""
+    from .. import turing
+
+    try:
+        mesh, _, _ = turing.read_design(design_dir)
+    except ValueError:
         return 0
-    edge, period = ep
-    need = 0
-    while edge / 2.0**need > period / 6.0:
-        need += 1
-    return need
+    return turing.refine_levels(mesh, model)
 
 
 def _coarseness(design_dir, model, refine):
     """A warning text when the mesh has fewer than 6 edges per expected stripe period."""
+    from .. import turing
+
     ep = _edge_and_period(design_dir, model)
     if ep is None:
         return None  # reported by make_pattern
     edge, period = ep[0] / 2.0**refine, ep[1]
-    if edge > period / 6.0:
+    if edge > period / turing.EDGES_PER_PERIOD:
         need = _levels_needed(design_dir, model) - refine
-        return (f"mesh edges ≈ {edge:.2f} mm for a stripe period ≈ {period:.2f} mm (< 6 edges "
+        return (f"mesh edges ≈ {edge:.2f} mm for a stripe period ≈ {period:.2f} mm "
+                f"(< {turing.EDGES_PER_PERIOD} edges "
                 f"per period); the pattern will be under-resolved: add --refine {refine + need}")
     return None

@@ -175,6 +175,7 @@ _RULES = {  # check name -> (predicate, text for the error)
     "n>=6": (lambda v: v >= 6, ">= 6"),
     "n>=1": (lambda v: v >= 1, ">= 1"),
     "n>=0": (lambda v: v >= 0, ">= 0"),
+    "levels": (lambda v: v == "auto" or (not isinstance(v, str) and v >= 0), ">= 0 or 'auto'"),
 }
 
 
@@ -193,7 +194,7 @@ def check_field(field, value, types, check):
             raise ValueError(f"{field}: {value!r} is not one of {', '.join(map(repr, check))}")
         return value
     ok, text = _RULES[check]
-    if not ok(float(value)):
+    if not ok(value if isinstance(value, str) else float(value)):
         raise ValueError(f"{field}: must be {text}, got {value!r}")
     return value
 

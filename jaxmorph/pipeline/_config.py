@@ -11,6 +11,7 @@ from pathlib import Path
 
 from .. import design as _design
 from ..design import check_field, read_toml, resolve_curve_file
+from ..turing import PATTERN_L
 
 _ANY_NONE = object()
 
@@ -21,7 +22,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "fraction": ((int, float), 0.5, "open_fraction"),
         "reading": (str, "lateral", ("lateral", "literal")),
         "w": ((int, float), 0.05, "positive"),
-        "l": ((int, float), 0.1, "positive"),
+        "l": ((int, float), PATTERN_L, "positive"),
         "length_unit": ((int, float), 10.0, "positive"),
         "seed": (int, 0, "n>=0"),
         "t_max": ((int, float), 5000.0, "positive"),
@@ -31,7 +32,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "dt": ((int, float), None, "positive"),
         "solver": (str, "auto", ("auto", "klu", "dense", "cg")),
         "integrator": (str, "hand", ("hand", "diffrax")),
-        "refine": (int, 0, "n>=0"),
+        "refine": ((int, str), "auto", "levels"),  # "auto": turing.refine_levels
     },
     "verify": {
         "pressure_kpa": ((int, float), None, "positive"),  # None: verify.default_pressure_kpa
@@ -63,14 +64,14 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
 }
 
 # `--quick`: the quick design mesh (edges ≈ 4 mm) refined twice (≈ 1 mm edges for the ≈ 4 mm
-# stripe period), l = 0.05 and fewer pressure steps. Why l = 0.05: on the quick C-shape design
-# the CLI default l = 0.1 has no growing mode (measured: U decays to std 4e-11 by t = 1200, the
-# Turing stage's "no pattern" error), while l = 0.05 gives stripes along the fibres (⟨cos 2δ⟩ =
-# 0.88, 82 % of iso-line length within 15°, period 4.5 mm, stiff area 0.500).
+# stripe period; "auto" would take three, 10 754 nodes, and a verify 10× as long) and fewer
+# pressure steps. (l = 0.05, the pattern default `turing.PATTERN_L`: on the quick C-shape design
+# l = 0.1 has no growing mode, U decays to std 4e-11 by t = 1200, while 0.05 gives stripes along
+# the fibres, ⟨cos 2δ⟩ = 0.88, 82 % of iso-line length within 15°, period 4.5 mm.)
 # The verification follows the print by volume control (through its pressure maximum) until it
 # bends as far as the design (the matched load, `jaxmorph.verify._match`) at any pressure, from
 # 2 kPa steps (8 kPa / 4: the pressure only sizes the first step when there is a design to match).
-QUICK = {"pattern": {"refine": 2, "l": 0.05},
+QUICK = {"pattern": {"refine": 2},
          "verify": {"steps": 4, "pressure_kpa": 8.0, "control": "volume"}}
 
 

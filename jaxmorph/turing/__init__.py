@@ -80,7 +80,9 @@ from ._pattern import (
     threshold,
 )
 from ._pipeline import (
+    EDGES_PER_PERIOD,
     IMEX_DT,
+    PATTERN_L,
     STUDY_BASE,
     check_refine_size,
     check_run_options,
@@ -91,6 +93,7 @@ from ._pipeline import (
     model_metadata,
     panel_measures,
     pattern_from_state,
+    refine_levels,
     run_pattern,
     study,
     study_cases,
@@ -108,10 +111,10 @@ __all__ = [
     "grid_operator", "max_eigenvalue", "periodic_grid", "surface_operator",
     "to_dense_stiffness", "Thresholded", "alignment_score", "connectivity", "element_fibres",
     "element_fraction_above", "isolines", "orientation_statistics", "segment_angles",
-    "threshold", "IMEX_DT", "STUDY_BASE", "check_refine_size", "check_run_options",
+    "threshold", "EDGES_PER_PERIOD", "IMEX_DT", "PATTERN_L", "STUDY_BASE", "check_refine_size", "check_run_options",
     "expected_period", "make_pattern",
     "model_from_metadata", "model_metadata",
-    "panel_measures", "run_pattern", "study", "study_cases", "write_pattern",
+    "panel_measures", "refine_levels", "run_pattern", "study", "study_cases", "write_pattern",
     "assemble_stiffness", "padded_layout", "level_for_fraction", "mean_edge_length",
     "pattern_from_state",
 ]

@@ -72,6 +72,27 @@ def mean_edge_length(mesh):
     return float(np.mean(np.linalg.norm(x - np.roll(x, 1, axis=1), axis=-1)))
 
 
+EDGES_PER_PERIOD = 6  # mesh edges per expected stripe period that resolve a pattern
+
+# The anisotropy magnitude l_u = l_v of the pattern stage on designs (`jaxmorph pattern DIR`,
+# `[pattern] l`). Measured on the built-in designs (session 14, benchmarks/README.md "The
+# pattern stage's defaults"): with l = 0.1 no mode grows on the C and the S, quick or at the
+# default resolution (U decays to std 1e-7..1e-9); with 0.05 stripes form along the fibres on
+# the C, the S and the twist (order parameter 0.96-0.99). The Figure S2 study keeps 0.1
+# (`STUDY_BASE`), the value its panels were measured with.
+PATTERN_L = 0.05
+
+
+def refine_levels(mesh, model: TuringModel, edges_per_period: int = EDGES_PER_PERIOD) -> int:
+    """The fewest midpoint subdivisions of `mesh` (each halves its mean edge) that give at
+    least `edges_per_period` edges per `expected_period(model)`: `make_pattern(refine="auto")`."""
+    edge, period = mean_edge_length(mesh), expected_period(model)
+    need = 0
+    while edge / 2.0**need > period / edges_per_period:
+        need += 1
+    return need
+
+
 IMEX_DT = 2.0  # model time; the explicit kinetics need dt·|λ(J)| ≪ 1 (|λ| ≤ 0.1 here)
 
 
@@ -153,7 +174,9 @@ def run_pattern(mesh: TriMesh, fibre, model: TuringModel = TuringModel(), *, fra
             f"{float(np.std(res.U)):.2e}). With longitudinal/lateral diffusion ratios "
             f"{Lu / Wu:.0f} (U) and {Lv / Wv:.0f} (V) only stripes exactly along the fibres can "
             f"grow, and the boundaries or the field's curvature can forbid them; lower l_u, l_v "
-            f"(e.g. 0.1) or raise t_max")
+            f"(now {float(model.diffusion.l_u):g}, {float(model.diffusion.l_v):g}; e.g. "
+            f"{float(model.diffusion.l_u) / 2:g}), refine a mesh with fewer than "
+            f"{EDGES_PER_PERIOD} edges per stripe period, or raise t_max")
     return pattern_from_state(mesh, fibre, op, res, model, fraction)
 
 
@@ -267,17 +290,21 @@ def make_pattern(design_dir, out_dir, model: TuringModel = TuringModel(), refine
 
     `refine` midpoint subdivisions of the design mesh first (each divides the edge length by 2)
     when the design mesh is too coarse for the stripe period (≥ 6–8 edges per period are needed;
-    `stats.json` reports both). Other keywords go to `run_pattern`. Returns the metadata dict.
+    `stats.json` reports both), or `"auto"`: the fewest that give `EDGES_PER_PERIOD` edges per
+    expected period (`refine_levels`; the level used is in the metadata, `design.refine`).
+    Other keywords go to `run_pattern`. Returns the metadata dict.
     """
-    if isinstance(refine, bool) or not isinstance(refine, (int, float)) or \
-            int(refine) != refine or refine < 0:
-        raise ValueError(f"refine must be an integer ≥ 0, got {refine!r}")
+    if refine != "auto" and (isinstance(refine, bool) or not isinstance(refine, (int, float))
+                             or int(refine) != refine or refine < 0):
+        raise ValueError(f"refine must be an integer ≥ 0 or 'auto', got {refine!r}")
     check_run_options(**kw)  # before the (long) run, not after it
     from ..io import check_output_dir
 
     check_output_dir(out_dir)
     t0 = time.perf_counter()
     mesh, fibre, design_meta = read_design(design_dir)
+    if refine == "auto":
+        refine = refine_levels(mesh, model)
     check_refine_size(mesh.n_nodes, mesh.n_elements, int(refine))
     for _ in range(int(refine)):
         mesh, fibre = subdivide(mesh, fibre)
