@@ -33,12 +33,14 @@ refine = 2
 pressure_kpa = 1.0
 steps = 2
 thickness = 0.5
+control = "pressure"
 """
 
 
 def test_config_defaults_quick_and_errors(tmp_path):
     c = pipeline.config_from_dict("c-shape")
-    assert c.pattern["l"] == 0.05 and c.pattern["refine"] == "auto" and c.verify["steps"] == 8
+    assert c.pattern["l"] == 0.05 and c.pattern["refine"] == 2 and c.verify["steps"] == 8
+    assert c.verify["control"] == "volume"
     q = pipeline.config_from_dict("c-shape", quick=True)
     assert q.pattern["refine"] == 2 and q.pattern["l"] == 0.05 and q.verify["steps"] == 4
     assert q.problem.optimiser["max_iter"] == 60  # the design stage's own quick settings (QUICK_CASE)

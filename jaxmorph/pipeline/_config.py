@@ -16,7 +16,13 @@ from ..turing import PATTERN_L
 _ANY_NONE = object()
 
 # section -> key -> (types, default, allowed or None). Defaults are the stage CLIs' defaults
-# (`jaxmorph pattern`, `jaxmorph verify`), so that `run` = the three commands in a row.
+# (`jaxmorph pattern`, `jaxmorph verify`), so that `run` = the three commands in a row, except
+# two (measured on the default-resolution C, session 14, benchmarks/README.md "The pattern
+# stage's defaults"): `[pattern] refine = 2`, not the CLI's auto (3 levels: a 25 346-node print
+# of 0.37 mm edges, on which the 1 mm wall's shell solve does not converge even at 1.6 % of the
+# load; 2 levels: 6 338 nodes, 9 Newton iterations per step), and `[verify] control = "volume"`
+# (through the print's pressure maximum, to the matched load; by pressure the print stops at
+# the geometry's default 4.7 kPa, bent 24° against the design's 60°).
 STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
     "pattern": {
         "fraction": ((int, float), 0.5, "open_fraction"),
@@ -32,7 +38,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "dt": ((int, float), None, "positive"),
         "solver": (str, "auto", ("auto", "klu", "dense", "cg")),
         "integrator": (str, "hand", ("hand", "diffrax")),
-        "refine": ((int, str), "auto", "levels"),  # "auto": turing.refine_levels
+        "refine": ((int, str), 2, "levels"),  # "auto": turing.refine_levels (the CLI's)
     },
     "verify": {
         "pressure_kpa": ((int, float), None, "positive"),  # None: verify.default_pressure_kpa
@@ -40,7 +46,7 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "thickness": ((int, float), 1.0, "positive"),
         "refine": (int, 0, "n>=0"),
         "ratio": ((int, float), None, "positive"),
-        "control": (str, "pressure", ("pressure", "volume")),
+        "control": (str, "volume", ("pressure", "volume")),
         "max_volume_ratio": ((int, float), 3.0, "positive"),
         "compare_design": (bool, True, None),
         "match": (bool, True, None),
@@ -63,16 +69,15 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
     },
 }
 
-# `--quick`: the quick design mesh (edges ≈ 4 mm) refined twice (≈ 1 mm edges for the ≈ 4 mm
-# stripe period; "auto" would take three, 10 754 nodes, and a verify 10× as long) and fewer
-# pressure steps. (l = 0.05, the pattern default `turing.PATTERN_L`: on the quick C-shape design
+# `--quick`: fewer pressure steps (the quick design mesh, edges ≈ 4 mm, refined twice as every
+# run's: ≈ 1 mm edges for the ≈ 4 mm stripe period; "auto" would take three, 10 754 nodes, and a
+# verify 10× as long). (l = 0.05, the pattern default `turing.PATTERN_L`: on the quick C-shape design
 # l = 0.1 has no growing mode, U decays to std 4e-11 by t = 1200, while 0.05 gives stripes along
 # the fibres, ⟨cos 2δ⟩ = 0.88, 82 % of iso-line length within 15°, period 4.5 mm.)
 # The verification follows the print by volume control (through its pressure maximum) until it
 # bends as far as the design (the matched load, `jaxmorph.verify._match`) at any pressure, from
 # 2 kPa steps (8 kPa / 4: the pressure only sizes the first step when there is a design to match).
-QUICK = {"pattern": {"refine": 2},
-         "verify": {"steps": 4, "pressure_kpa": 8.0, "control": "volume"}}
+QUICK = {"verify": {"steps": 4, "pressure_kpa": 8.0}}
 
 
 @dataclasses.dataclass(frozen=True)
