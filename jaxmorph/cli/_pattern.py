@@ -73,7 +73,8 @@ def run(args):
 
     progress = None if args.quiet else True
     if args.l is None:
-        args.l = float(turing.STUDY_BASE.diffusion.l_u) if args.target == "study" else turing.PATTERN_L
+        study_l = float(turing.STUDY_BASE.diffusion.l_u)
+        args.l = study_l if args.target == "study" else turing.PATTERN_L
     model = turing.TuringModel(
         diffusion=turing.Diffusion(l_u=args.l, l_v=args.l, w=args.w, reading=args.reading),
         length_unit=args.length_unit)

@@ -263,9 +263,9 @@ def make_fun(objective: Callable, constraints: Callable | None = None, jac: bool
 
 def minimize(objective: Callable, x0, lower=None, upper=None, *, constraints=None,
              method="mma", jac: bool = False, max_iter: int = 100, kkt_tol: float = 1e-6,
-             ftol: float = 0.0, fatol: float = 0.0, loop: str = "jit", callback=None, checkpoint=None,
-             checkpoint_every: int = 0, resume: bool = False, options: dict | None = None
-             ) -> Solution:
+             ftol: float = 0.0, fatol: float = 0.0, loop: str = "jit", callback=None,
+             checkpoint=None, checkpoint_every: int = 0, resume: bool = False,
+             options: dict | None = None) -> Solution:
     """Minimise `objective` subject to `constraints(x) <= 0` and `lower <= x <= upper`.
 
     **Arguments:**

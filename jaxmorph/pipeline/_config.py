@@ -71,9 +71,9 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
 
 # `--quick`: fewer pressure steps (the quick design mesh, edges ≈ 4 mm, refined twice as every
 # run's: ≈ 1 mm edges for the ≈ 4 mm stripe period; "auto" would take three, 10 754 nodes, and a
-# verify 10× as long). (l = 0.05, the pattern default `turing.PATTERN_L`: on the quick C-shape design
-# l = 0.1 has no growing mode, U decays to std 4e-11 by t = 1200, while 0.05 gives stripes along
-# the fibres, ⟨cos 2δ⟩ = 0.88, 82 % of iso-line length within 15°, period 4.5 mm.)
+# verify 10× as long). (l = 0.05, the pattern default `turing.PATTERN_L`: on the quick C-shape
+# design l = 0.1 has no growing mode, U decays to std 4e-11 by t = 1200, while 0.05 gives
+# stripes along the fibres, ⟨cos 2δ⟩ = 0.88, 82 % of iso-line length within 15°, period 4.5 mm.)
 # The verification follows the print by volume control (through its pressure maximum) until it
 # bends as far as the design (the matched load, `jaxmorph.verify._match`) at any pressure, from
 # 2 kPa steps (8 kPa / 4: the pressure only sizes the first step when there is a design to match).
