@@ -188,7 +188,7 @@ def test_model_from_metadata_inverts_model_metadata():
 def test_pattern_refine_auto_resolves_the_stripe_period(tmp_path):
     """`jaxmorph pattern --refine auto` (the default) subdivides until the mesh has at least 6
     edges per expected stripe period: the fewest levels k with edge / 2^k <= period / 6."""
-    from jaxmorph.cli._pattern import _coarseness, _levels_needed
+    from jaxmorph.cli._pattern import _resolution
 
     args = build_parser().parse_args(["pattern", "D", "-o", "x"])
     assert args.refine == "auto"
@@ -201,10 +201,11 @@ def test_pattern_refine_auto_resolves_the_stripe_period(tmp_path):
     x = np.asarray(m.points)[np.asarray(m.triangles)]
     edge = float(np.linalg.norm(x - x[:, [1, 2, 0]], axis=-1).mean())
     period = T.expected_period(model)
-    k = _levels_needed(tmp_path, model)
+    k, warning = _resolution(tmp_path, model, "auto")
     assert edge / 2.0**k <= period / 6.0 < edge / 2.0**(k - 1) and k >= 1
-    assert _coarseness(tmp_path, model, k) is None
-    assert f"add --refine {k}" in _coarseness(tmp_path, model, k - 1)
+    assert warning is None and k == T.refine_levels(m, model)
+    assert _resolution(tmp_path, model, k) == (k, None)
+    assert f"add --refine {k}" in _resolution(tmp_path, model, k - 1)[1]
 
 
 def test_default_anisotropy_forms_aligned_stripes_on_the_quick_c_layout(tmp_path):

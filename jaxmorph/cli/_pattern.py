@@ -84,9 +84,8 @@ def run(args):
         print(json.dumps(table["panels"], indent=2))
         return 0
     turing.check_run_options(fraction=args.fraction, t_max=args.t_max, tol=args.tol, dt=args.dt)
-    if args.refine == "auto":  # the chosen level is in the printed summary ("refine")
-        args.refine = _levels_needed(args.target, model)
-    coarse = _coarseness(args.target, model, args.refine)
+    # "auto" resolved here: the chosen level is in the printed summary ("refine")
+    args.refine, coarse = _resolution(args.target, model, args.refine)
     if coarse:
         print(f"jaxmorph pattern: warning: {coarse}", file=sys.stderr)
     meta = turing.make_pattern(args.target, args.output, model, refine=args.refine,
@@ -117,41 +116,22 @@ def _refine_arg(v):
     return k
 
 
-def _edge_and_period(design_dir, model):
-    """`(mean edge (mm), expected stripe period (mm))`, or None when the design is unreadable
-    (make_pattern then reports it)."""
-    from .. import turing
-    from ..turing import mean_edge_length
-
-    try:
-        mesh, _, _ = turing.read_design(design_dir)
-    except ValueError:
-        return None
-    return mean_edge_length(mesh), turing.expected_period(model)
-
-
-def _levels_needed(design_dir, model):
-    """`turing.refine_levels` of the design's mesh (0 if unreadable: make_pattern reports it)."""
+def _resolution(design_dir, model, refine):
+    """`(level, warning)`: the subdivision level (`refine`, or `turing.refine_levels` of the
+    design's mesh for "auto") and a warning text when that level leaves fewer than
+    `turing.EDGES_PER_PERIOD` edges per expected stripe period (else None). An unreadable
+    design gives `(0 or refine, None)`: make_pattern reports it."""
     from .. import turing
 
     try:
         mesh, _, _ = turing.read_design(design_dir)
     except ValueError:
-        return 0
-    return turing.refine_levels(mesh, model)
-
-
-def _coarseness(design_dir, model, refine):
-    """A warning text when the mesh has fewer than 6 edges per expected stripe period."""
-    from .. import turing
-
-    ep = _edge_and_period(design_dir, model)
-    if ep is None:
-        return None  # reported by make_pattern
-    edge, period = ep[0] / 2.0**refine, ep[1]
-    if edge > period / turing.EDGES_PER_PERIOD:
-        need = _levels_needed(design_dir, model) - refine
-        return (f"mesh edges ≈ {edge:.2f} mm for a stripe period ≈ {period:.2f} mm "
-                f"(< {turing.EDGES_PER_PERIOD} edges "
-                f"per period); the pattern will be under-resolved: add --refine {refine + need}")
-    return None
+        return (0 if refine == "auto" else refine), None
+    need = turing.refine_levels(mesh, model)
+    level = need if refine == "auto" else refine
+    if level >= need:
+        return level, None
+    edge, period = turing.mean_edge_length(mesh) / 2.0**level, turing.expected_period(model)
+    return level, (f"mesh edges ≈ {edge:.2f} mm for a stripe period ≈ {period:.2f} mm "
+                   f"(< {turing.EDGES_PER_PERIOD} edges per period); the pattern will be "
+                   f"under-resolved: add --refine {need}")
