@@ -14,7 +14,10 @@ and `nh` (`verify.NeoHookeanShell.of(STIFF)`). Rows:
   without precomputation uses them (everything reference-only recomputed inside);
 - `... (prepared)`: the same with `prepared = shell.prepare(model, params)` computed once and
   passed in (what the Newton solvers do; only where `shell.prepare` exists);
-- `prepare`: the cost of `shell.prepare` itself (once per parameter set).
+- `prepare`: the cost of `shell.prepare` itself (once per parameter set);
+- `residual+tangent (jax)`, `(native)`: prepared, the JAX element and the compiled CPU kernel
+  (`kernel=` of `shell.residual_and_tangent`; where `shell.native_status()` says it is
+  available; the `(prepared)` row is the default, `"auto"`, i.e. the kernel where available).
 
 Times are medians over `--repeat` calls after compilation: CPU time (`time.process_time`, all
 threads of the process) and wall time, divided by the number of elements. The last table gives
@@ -89,9 +92,18 @@ def _res_p(model, state, params, lam, delta, prepared):
     return shell.residual(model, state, params, lam, delta, prepared=prepared)
 
 
+HAS_NATIVE = hasattr(shell, "native_status") and shell.native_status()[0]
+
+
 @eqx.filter_jit
 def _rt_p(model, state, params, lam, delta, prepared):
     return shell.residual_and_tangent(model, state, params, lam, delta, prepared=prepared)
+
+
+@eqx.filter_jit
+def _rt_kernel(model, state, params, lam, delta, prepared, kernel):
+    return shell.residual_and_tangent(model, state, params, lam, delta, prepared=prepared,
+                                      kernel=kernel)
 
 
 @eqx.filter_jit
@@ -122,6 +134,10 @@ def element_rows(n_circ, law, repeat):
                   _time(lambda: _res_p(model, state, params, lam, delta, pe), repeat)),
                  ("residual+tangent (prepared)",
                   _time(lambda: _rt_p(model, state, params, lam, delta, pe), repeat))]
+    if HAS_NATIVE:
+        rows += [(f"residual+tangent ({k})",
+                  _time(lambda: _rt_kernel(model, state, params, lam, delta, pe, k), repeat))
+                 for k in ("jax", "native")]
     return m, model, [(name, 1e6 * c / n_el, 1e6 * w / n_el) for name, (c, w) in rows]
 
 

@@ -11,6 +11,11 @@ solver (`jaxmorph.newton`; `ShellProblem` is the shell as a Newton problem).
                                thickness=1.0, a=a_nodes, pressure=0.02)
     result = shell.solve(model, params, n_steps=10)       # result.state.x: deformed nodes
 
+On CPU, `residual` and `residual_and_tangent` of MITC3 run a compiled C++ kernel (an XLA FFI
+custom call, built on first use with the system compiler; `native_status()` says whether and
+where; `kernel="jax"` or `JAXMORPH_NATIVE=off` selects the JAX element, which stays the
+reference, the GPU path and every derivative rule).
+
 Energy, residual and tangent are pure functions of `(model, state, params, lam, delta)`:
 `total_energy`, `residual`, `residual_and_tangent`; `residual(model, state*, params, λ, 0) = 0`
 at a converged state, the starting point of implicit differentiation w.r.t. `params`
@@ -71,6 +76,7 @@ from ._newton import (
     round_off_floor,
     solve,
 )
+from ._native import native_status
 from ._rotations import director_derivatives, rotate_director, rotate_triad, rotation_matrix
 
 __all__ = [
@@ -85,5 +91,5 @@ __all__ = [
     "solve", "director_derivatives", "rotate_director", "rotate_triad", "rotation_matrix",
     "GAUSS_W", "QP_H", "QP_RS", "QP_Z", "free_residual", "round_off_floor",
     "rotation_step_scale", "VolumeProblem", "ArcLengthProblem", "cavity_volume",
-    "volume_gradient", "with_pressure",
+    "volume_gradient", "with_pressure", "native_status",
 ]

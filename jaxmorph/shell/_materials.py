@@ -14,6 +14,7 @@ value per element (e.g. a two-phase pattern); the element vmaps over elements.
 """
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -29,7 +30,16 @@ from .._checks import check_range
 
 
 class AbstractShellMaterial(eqx.Module):
-    """A shell material law. Subclasses implement `energy_density(E, frame, a)`."""
+    """A shell material law. Subclasses implement `energy_density(E, frame, a)`.
+
+    `native_law` (class attribute): the compiled CPU element kernel's name for the law
+    (`shell.native_status`): `"linear"` for a quadratic energy whose `prepare` data is its
+    constant `(5, 5)` tangent `D` (stress `D ε`), `"neohookean"` for
+    `verify.NeoHookeanShell`, `"general"` (default) for any other law, whose stress and tangent
+    the kernel takes from `stress_and_tangent_prepared` in JAX.
+    """
+
+    native_law: ClassVar[str] = "general"
 
     @abc.abstractmethod
     def energy_density(self, E, frame, a):
@@ -110,6 +120,7 @@ class StVenantKirchhoff(AbstractShellMaterial):
 
     constants: TransverselyIsotropic
     shear_correction: float | jnp.ndarray = 5.0 / 6.0
+    native_law: ClassVar[str] = "linear"
 
     def __check_init__(self):
         check_range("shear_correction", self.shear_correction, 1e-6, 1.0, "StVenantKirchhoff: ")

@@ -45,6 +45,7 @@ from ._element import (
 )
 from ._materials import AbstractShellMaterial
 from . import _mitc3plus  # element option "mitc3+"
+from . import _native  # the compiled CPU tangent kernel
 from ._rotations import _skew, director_derivatives, rotate_director, rotate_triad
 
 DOF_NAMES = ("ux", "uy", "uz", "rot1", "rot2")
@@ -630,6 +631,8 @@ def _element_prepared(De, x0, triads, prep, mat, p, closed, m, tangent, element=
 
 
 def _vmapped_elements(model, state, params, lam, delta, tangent, prepared=None):
+    """Element residuals `(M, 3, 5)` and tangents `(M, 15, 15)` (None unless `tangent`) of the
+    JAX element over `lax.map` chunks."""
     N = model.n_nodes
     D = _split(delta, N)
     if prepared is None:
@@ -646,24 +649,102 @@ def _vmapped_elements(model, state, params, lam, delta, tangent, prepared=None):
     return r[:M], (None if K is None else K[:M])
 
 
-def residual(model: ShellModel, state: ShellState, params: ShellParams, lam, delta, prepared=None):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(6,))
+def _native_elements(model, state, params, lam, delta, prepared, tangent):
+    """Element residuals `(M, 3, 5)` and (`tangent`) the assembled tangent values `(nnz,)` by
+    the compiled CPU kernel (`_native`): the whole element for the laws it knows (`native_law`
+    "linear", "neohookean"), else the law's stress and tangent in JAX at the strains and the
+    kinematics compiled. Its derivatives are the JAX element's (`_jax_elements`)."""
+    M = model.mesh.triangles.shape[0]
+    rows = padded_rows(M)
+    tri = model.mesh.triangles[rows]
+    De = _split(delta, model.n_nodes)[tri]
+    x0, triads = state.x[tri], state.triads[tri]
+    Lam, Qref, w, data = (prepared.strain_map, prepared.gram_ref, prepared.weights,
+                          prepared.material)
+    pe = jnp.broadcast_to(lam * params.pressure, (tri.shape[0],))
+    me = lam * _element_moments(model, params)[rows]
+    mat = _per_element(params.material, M, rows)
+    law = getattr(params.material, "native_law", "general")
+    common = (model.closed, De, x0, triads, Lam, w)
+    tail = dict(scatter=model.pattern.scatter, nnz=model.pattern.nnz, elements=M, tangent=tangent)
+    if law == "linear":
+        r, K = _native.element_residual_tangent("linear", *common, Qref, data, me, pe, **tail)
+    elif law == "neohookean":
+        r, K = _native.element_residual_tangent("neohookean", *common, Qref,
+                                                mat.native_constants(), me, pe,
+                                                steps=mat.newton_steps, **tail)
+    else:
+        def stresses(De, x0, triads, Lam, Qref, data, mat):
+            x = x0 + De[:, :3]
+            d = rotate_director(triads, De[:, 3], De[:, 4])
+            q = jnp.concatenate([x - jnp.mean(x, 0), d])
+            eps = jnp.einsum("pkab,ab->pk", Lam, q @ q.T - Qref)
+            return jax.vmap(mat.stress_and_tangent_prepared)(eps, data)
+
+        s, C = _map_elements(lambda a: stresses(*a), (De, x0, triads, Lam, Qref, data, mat))
+        r, K = _native.element_residual_tangent("general", *common, s, C, me, pe, **tail)
+    return (r[:M], K) if tangent else r[:M]
+
+
+def _jax_elements(model, state, params, lam, delta, prepared, tangent):
+    """`_native_elements` by the JAX element (the reference, and its derivative rule)."""
+    r, K = _vmapped_elements(model, state, params, lam, delta, tangent, prepared)
+    return (r, linalg.assemble_matrix(model.pattern, K)) if tangent else r
+
+
+@_native_elements.defjvp
+def _native_elements_jvp(tangent, primals, tangents):
+    _, dout = jax.jvp(lambda *a: _jax_elements(*a, tangent), primals, tangents)
+    return _native_elements(*primals, tangent), dout
+
+
+def _element_kernel(model, kernel, who):
+    """Whether to use the compiled kernel for `kernel` ("auto", "jax", "native")."""
+    if kernel not in ("auto", "jax", "native"):
+        raise ValueError(f"{who}: kernel must be 'auto', 'jax' or 'native', got {kernel!r}")
+    if kernel == "native":
+        ok, reason = _native.native_status()
+        if model.element != "mitc3" or not ok:
+            raise ValueError(f"{who}: kernel='native' needs the MITC3 element and the compiled "
+                             f"kernel (element {model.element!r}; {reason})")
+        return True
+    return kernel == "auto" and _native.use_native(model.element)
+
+
+def residual(model: ShellModel, state: ShellState, params: ShellParams, lam, delta, prepared=None,
+             kernel: str = "auto"):
     """`(5N,)` residual `∂Π/∂Δ` (+ non-potential pressure and moments) at increment `delta`
     `(5N,)` from `state`, load factor `lam`. Zero at equilibrium on the free DOFs (no
     constraint masking). `prepared`: `prepare(model, params)`, computed here when None (pass it
-    to reuse it across calls with the same `params`)."""
-    r, _ = _vmapped_elements(model, state, params, lam, delta, False, prepared)
+    to reuse it across calls with the same `params`). `kernel` as in `residual_and_tangent`
+    (the same element arithmetic as the tangent's, so the two residuals agree bit for bit)."""
+    if prepared is None:
+        prepared = prepare(model, params)
+    if _element_kernel(model, kernel, "residual"):
+        r = _native_elements(model, state, params, lam, delta, prepared, False)
+    else:
+        r, _ = _vmapped_elements(model, state, params, lam, delta, False, prepared)
     R = linalg.assemble_vector(model.pattern, r.reshape(r.shape[0], 15))
     return R + _nodal_residual(state, params, lam, delta)
 
 
 def residual_and_tangent(model: ShellModel, state: ShellState, params: ShellParams, lam, delta,
-                         prepared=None):
+                         prepared=None, kernel: str = "auto"):
     """`(R (5N,), K values (nnz,))`: residual and its exact Jacobian w.r.t. `delta` in the
     model's sparsity pattern (element blocks vmapped, scattered through the pattern).
-    `prepared` as in `residual`."""
-    r, K = _vmapped_elements(model, state, params, lam, delta, True, prepared)
+    `prepared` as in `residual`. `kernel`: `"auto"` (default) the compiled CPU kernel for MITC3
+    on the CPU backend where it is available (`native_status`; the same values to round-off,
+    derivatives by the JAX element), else the JAX element; `"jax"` the JAX element always;
+    `"native"` the compiled kernel or an error saying why not."""
+    if prepared is None:
+        prepared = prepare(model, params)
+    if _element_kernel(model, kernel, "residual_and_tangent"):
+        r, K = _native_elements(model, state, params, lam, delta, prepared, True)
+    else:
+        r, K = _jax_elements(model, state, params, lam, delta, prepared, True)
     R = linalg.assemble_vector(model.pattern, r.reshape(r.shape[0], 15))
-    return R + _nodal_residual(state, params, lam, delta), linalg.assemble_matrix(model.pattern, K)
+    return R + _nodal_residual(state, params, lam, delta), K
 
 
 def residual_and_tangent_ad(model: ShellModel, state: ShellState, params: ShellParams, lam, delta):

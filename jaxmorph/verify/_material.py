@@ -12,6 +12,8 @@ Hessian (the condensed plane-stress tangent `U_EE − U_cE²/U_cc`) are exact to
 convergence — the Newton loop is never differentiated.
 """
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -28,7 +30,7 @@ def _energy_c(C10, D1, a11, a22, a12, a13, a23, c):
     beta = a11 * a23 * a23 - 2.0 * a12 * a13 * a23 + a22 * a13 * a13
     J2 = alpha * c - beta
     J = jnp.sqrt(J2)
-    I1bar = (a11 + a22 + c) * J2 ** (-1.0 / 3.0)
+    I1bar = (a11 + a22 + c) / jnp.cbrt(J2)
     return C10 * (I1bar - 3.0) + (J - 1.0) ** 2 / D1
 
 
@@ -47,12 +49,13 @@ def _energy_derivatives(C10, D1, z):
     a11, a22, a12, a13, a23, c = (z[..., k] for k in range(6))
     J2 = (a22 * c - a23 * a23) * a11 - a12 * (a12 * c - a23 * a13) + a13 * (a12 * a23 - a22 * a13)
     I = a11 + a22 + c
-    j13 = J2 ** (-1.0 / 3.0)
+    j13 = 1.0 / jnp.cbrt(J2)  # J^(-2/3); cbrt and sqrt, not pow (pow dominated the law's cost)
     j43 = j13 / J2
+    jm1 = 1.0 / jnp.sqrt(J2)  # 1/J
     f_I = C10 * j13
-    f_J = -C10 / 3.0 * I * j43 + (1.0 - J2 ** -0.5) / D1
+    f_J = -C10 / 3.0 * I * j43 + (1.0 - jm1) / D1
     f_IJ = -C10 / 3.0 * j43
-    f_JJ = 4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * J2 ** -1.5 / D1
+    f_JJ = 4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * jm1 / J2 / D1
     dJ = jnp.stack([a22 * c - a23 * a23, a11 * c - a13 * a13, 2.0 * (a13 * a23 - a12 * c),
                     2.0 * (a12 * a23 - a22 * a13), 2.0 * (a12 * a13 - a11 * a23),
                     a11 * a22 - a12 * a12], -1)
@@ -89,6 +92,7 @@ class NeoHookeanShell(AbstractShellMaterial):
     D1: jax.Array
     shear_correction: float | jax.Array = 5.0 / 6.0
     newton_steps: int = eqx.field(static=True, default=12)
+    native_law: ClassVar[str] = "neohookean"  # the compiled shell kernel evaluates this law
 
     def __check_init__(self):
         check_positive("C10", self.C10, "NeoHookeanShell: ")
@@ -125,11 +129,13 @@ class NeoHookeanShell(AbstractShellMaterial):
         def step(c, _):
             # closed-form S33 and its derivative: W_c = f_I + f_J α, W_cc = 2 f_IJ α + f_JJ α²
             J2 = alpha * c - beta
-            j43 = J2 ** (-4.0 / 3.0)
+            j13 = 1.0 / jnp.cbrt(J2)
+            j43 = j13 / J2
+            jm1 = 1.0 / jnp.sqrt(J2)
             I = a11 + a22 + c
-            g = C10 * J2 ** (-1.0 / 3.0) + alpha * (-C10 / 3.0 * I * j43 + (1.0 - J2 ** -0.5) / D1)
+            g = C10 * j13 + alpha * (-C10 / 3.0 * I * j43 + (1.0 - jm1) / D1)
             h = (-2.0 / 3.0 * C10 * j43 * alpha
-                 + alpha * alpha * (4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * J2 ** -1.5 / D1))
+                 + alpha * alpha * (4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * jm1 / J2 / D1))
             cn = c - g / h
             # Stay in det C > 0 (halfway to the bound if a step overshoots it).
             cn = jnp.where((cn > c_min) & (h > 0), cn, 0.5 * (c + c_min))
@@ -155,6 +161,11 @@ class NeoHookeanShell(AbstractShellMaterial):
         A = jnp.stack([2.0, 2.0, 1.0, sk, sk])
         Wyy = H[:5, :5] - H[:5, 5, None] * H[None, 5, :5] / H[5, 5]
         return A * g[:5], A[:, None] * Wyy * A[None, :]
+
+    def native_constants(self):
+        """`(..., 3)` `(C10, D1, √k)` for the compiled shell kernel (`shell.native_status`)."""
+        sk = jnp.sqrt(jnp.asarray(self.shear_correction, jnp.float64))
+        return jnp.stack(jnp.broadcast_arrays(jnp.asarray(self.C10), jnp.asarray(self.D1), sk), -1)
 
     def prepare(self, frame, a):
         """Nothing to precompute per point (isotropic; the constants are the law's fields)."""
