@@ -354,6 +354,39 @@ def test_trial_points_start_from_the_current_iterate():
     assert float(np.abs(ev.warm_state()[0] - anchor).max()) > 0
 
 
+def test_a_failed_compiled_solve_is_followed_again_on_the_host():
+    # the compiled forward (warm start, then the load path with max_halvings cut-backs) fails:
+    # the host's path follower solves the same design from the undeformed state, its
+    # equilibrium (and its factorisation) is used, the gradient is the one of a normal solve;
+    # where the host fails too, the compiled solve's error is raised
+    import equinox as eqx
+
+    p = design.builtin_problem("c-shape", overrides=_over("c-shape"))
+    ev = design.DesignEvaluator(p)
+    x = jnp.clip(ev.x0 + 0.05, ev.lower, ev.upper)
+    f0, g0 = ev.value_and_grad(x)
+    ev.reset_warm_start()
+    real = ev._forward
+    boom = eqx.EquinoxRuntimeError("equilibrium: Newton could not reach load factor 1")
+
+    def failing(*a):
+        raise boom
+
+    ev._forward = failing
+    ev._solved = None
+    f1, g1 = ev.value_and_grad(x)
+    assert ev.n_host_solves == 1 and ev.guess[1]
+    np.testing.assert_allclose(f1, f0, rtol=1e-8)
+    np.testing.assert_allclose(g1, g0, rtol=0, atol=1e-6 * float(jnp.abs(g0).max()))
+    ev._forward = real
+    ev.host_path = lambda a: type("R", (), {"reason": "cut back", "load_factor": 0.5})()
+    ev._forward = failing
+    ev._solved = None
+    with pytest.raises(eqx.EquinoxRuntimeError, match="could not reach load factor 1"):
+        ev.value_and_grad(jnp.clip(x + 0.01, ev.lower, ev.upper))
+    assert ev.n_host_solves == 1
+
+
 def test_gcmma_design_survives_a_failed_equilibrium(tmp_path):
     # a trial design whose shell solve fails is +inf to GCMMA (a shorter step is tried), not the
     # end of the run; here the 3rd evaluation fails as a failed Newton solve does

@@ -37,12 +37,31 @@ control = "pressure"
 """
 
 
+def test_print_refine_levels_caps_the_pattern_resolution_by_the_print_wall():
+    # the run's default pattern level: the CLI's auto (>= 6 edges per stripe period), lowered
+    # while the print's edges would fall below PRINT_MIN_EDGE x the wall (the shell solve of
+    # the 1 mm print failed at 0.37 mm edges)
+    from jaxmorph import mesh, turing
+
+    m = mesh.closed_tube(80.0, 5.0, 8)
+    model = turing.TuringModel(diffusion=turing.Diffusion(l_u=0.05, l_v=0.05))
+    auto, edge = turing.refine_levels(m, model), turing.mean_edge_length(m)
+    assert auto >= 2
+    assert pipeline.print_refine_levels(m, model, thickness=1e-3) == auto
+    for t in (0.5, 1.0, 2.0, 4.0):
+        level = pipeline.print_refine_levels(m, model, thickness=t)
+        assert 0 <= level <= auto
+        assert level == 0 or edge / 2.0**level >= pipeline.PRINT_MIN_EDGE * t
+        assert level == auto or edge / 2.0**(level + 1) < pipeline.PRINT_MIN_EDGE * t
+    assert pipeline.print_refine_levels(m, model, thickness=1e3) == 0
+
+
 def test_config_defaults_quick_and_errors(tmp_path):
     c = pipeline.config_from_dict("c-shape")
-    assert c.pattern["l"] == 0.05 and c.pattern["refine"] == 2 and c.verify["steps"] == 8
+    assert c.pattern["l"] == 0.05 and c.pattern["refine"] == "print" and c.verify["steps"] == 8
     assert c.verify["control"] == "volume"
     q = pipeline.config_from_dict("c-shape", quick=True)
-    assert q.pattern["refine"] == 2 and q.pattern["l"] == 0.05 and q.verify["steps"] == 4
+    assert q.pattern["refine"] == "print" and q.pattern["l"] == 0.05 and q.verify["steps"] == 4
     assert q.problem.optimiser["max_iter"] == 60  # the design stage's own quick settings (QUICK_CASE)
     # values given in the config win over --quick
     q2 = pipeline.config_from_dict("c-shape", {"verify": {"steps": 3}}, quick=True)
@@ -53,7 +72,8 @@ def test_config_defaults_quick_and_errors(tmp_path):
                      ({"verify": {"control": "force"}}, "verify.control"),
                      ({"pattern": {"fraction": 1.5}}, "pattern.fraction"),
                      ({"pattern": {"t_min": 9000.0}}, "pattern.t_min"),
-                     ({"pattern": {"refine": "some"}}, "pattern.refine: must be >= 0 or 'auto'"),
+                     ({"pattern": {"refine": "some"}},
+                      "pattern.refine: must be >= 0, 'auto' or 'print'"),
                      ({"pattern": {"refine": -1}}, "pattern.refine"),
                      ({"verify": {"compare_design": 1}}, "verify.compare_design"),
                      ({"verify": {"match_rule": "volume"}}, "verify.match_rule"),

@@ -176,6 +176,8 @@ _RULES = {  # check name -> (predicate, text for the error)
     "n>=1": (lambda v: v >= 1, ">= 1"),
     "n>=0": (lambda v: v >= 0, ">= 0"),
     "levels": (lambda v: v == "auto" or (not isinstance(v, str) and v >= 0), ">= 0 or 'auto'"),
+    "run_levels": (lambda v: v in ("auto", "print") or (not isinstance(v, str) and v >= 0),
+                   ">= 0, 'auto' or 'print'"),
 }
 
 

@@ -208,7 +208,8 @@ class DesignEvaluator:
     `value(x)` (the solve alone; a `value_and_grad` at the same `x` reuses it),
     `constraints(x)`, `fun(x)` (an `optim.Evaluation`, jittable through a callback; its
     `values` gives GCMMA's trial points without the adjoint), `reset_warm_start()`.
-    Counters: `n_evals` (equilibria solved), `n_gradients`, `n_failed`, `newton_iterations`.
+    Counters: `n_evals` (equilibria solved), `n_gradients`, `n_failed`, `n_host_solves`
+    (compiled solves retried on the host, `_solve`), `newton_iterations`.
     """
 
     def __init__(self, problem: DesignProblem, solver=None):
@@ -242,6 +243,7 @@ class DesignEvaluator:
         # J = +inf, so the inner loop raises its conservatism and retries a shorter step
         self.tolerate_failures = False
         self.n_failed = 0
+        self.n_host_solves = 0
         self.last = None
         self.pending_x = None
         self.reset_warm_start()
@@ -290,13 +292,40 @@ class DesignEvaluator:
 
     def _solve(self, a):
         """`(state, factorisation)` at the orientation tensors `a`, warm started (see
-        `warm_start`); records the guess for the next call and counts Newton iterations."""
+        `warm_start`); records the guess for the next call and counts Newton iterations.
+
+        When the compiled solve fails (the warm start, then the load path with `max_halvings`
+        cut-backs), the load path is followed once more by the host's path follower
+        (`host_path`: more cut-backs and iterations, no rotation cap) and, if that reaches the
+        full load, its equilibrium is used (`n_host_solves` counts them); else the compiled
+        solve's error is raised."""
         guess, warm = self.guess
-        st, fact, its = self._forward(a, self.params, self.model, self.solver, self.options,
-                                      guess, jnp.asarray(warm and self.warm_start))
+        try:
+            st, fact, its = self._forward(a, self.params, self.model, self.solver, self.options,
+                                          guess, jnp.asarray(warm and self.warm_start))
+        except Exception as e:  # noqa: BLE001 - only failed equilibria are retried
+            if is_interrupt(e) or not is_solve_failure(e):
+                raise
+            res = self.host_path(a)
+            if res.reason or float(res.load_factor) < 1.0:
+                raise
+            p = eqx.tree_at(lambda q: q.a, self.params, a)
+            st, fact = res.state, S.tangent_factorisation(p, self.model, self.solver, res.state)
+            its = sum(res.iterations)
+            self.n_host_solves += 1
         self.newton_iterations += int(its)
         self.guess = (st, True)
         return st, fact
+
+    def host_path(self, a):
+        """The load path at the orientation tensors `a` followed on the host (`shell.solve`
+        with the problem's `newton` steps, tolerance and iterations; `throw=False`): the
+        `shell.NewtonResult`, converged or with its last converged state."""
+        nw = self.problem.newton
+        params = eqx.tree_at(lambda q: q.a, self.params, a)
+        return shell.solve(self.model, params, n_steps=int(nw["n_steps"]), rtol=float(nw["rtol"]),
+                           max_iter=int(nw["max_iter"]), solver=self.solver, throw=False,
+                           factor_at_solution=False)
 
     def reset_warm_start(self):
         """Forget the previous evaluations: the next equilibrium is solved cold (a run's
@@ -730,14 +759,10 @@ def _raise_solve_failure(problem, ev, x, out, error):
     if is_interrupt(error) or not is_solve_failure(error) or x is None:
         raise error
     P = float(problem.load["pressure_kpa"])
-    nw = problem.newton
     with ev._on_device():
         a = ev.tensor(ev._commit(x))
-        params = eqx.tree_at(lambda q: q.a, ev.params, a)
         try:
-            res = shell.solve(ev.model, params, n_steps=int(nw["n_steps"]), rtol=float(nw["rtol"]),
-                              max_iter=int(nw["max_iter"]), solver=ev.solver, throw=False,
-                              factor_at_solution=False)
+            res = ev.host_path(a)
         except Exception as e2:  # noqa: BLE001
             raise DesignSolveError(
                 f"the shell equilibrium at load.pressure_kpa = {P:g} kPa did not converge "
@@ -913,6 +938,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
         "iterations": int(sol.iterations), "evaluations": ev.n_evals,
         "gradients": ev.n_gradients, "gradient": ev.gradient,
         "failed_evaluations": ev.n_failed,
+        "host_solves": ev.n_host_solves,  # compiled solves that failed, retried on the host
         "newton_iterations": ev.newton_iterations,  # of this process's solves (warm started)
         "converged": bool(sol.converged),
         "max_violation": float(max(0.0, float(jnp.max(ev.constraints(x)[0], initial=0.0)))),

@@ -17,12 +17,28 @@ _ANY_NONE = object()
 
 # section -> key -> (types, default, allowed or None). Defaults are the stage CLIs' defaults
 # (`jaxmorph pattern`, `jaxmorph verify`), so that `run` = the three commands in a row, except
-# two (measured on the default-resolution C, session 14, benchmarks/README.md "The pattern
-# stage's defaults"): `[pattern] refine = 2`, not the CLI's auto (3 levels: a 25 346-node print
-# of 0.37 mm edges, on which the 1 mm wall's shell solve does not converge even at 1.6 % of the
-# load; 2 levels: 6 338 nodes, 9 Newton iterations per step), and `[verify] control = "volume"`
-# (through the print's pressure maximum, to the matched load; by pressure the print stops at
-# the geometry's default 4.7 kPa, bent 24° against the design's 60°).
+# two (benchmarks/README.md "The pattern stage's defaults", "The run's pattern resolution"):
+# `[pattern] refine = "print"` (`print_refine_levels`: the CLI's auto, ≥ 6 edges per stripe
+# period, but no finer than print edges of `PRINT_MIN_EDGE` × the wall thickness: on the
+# default-resolution C auto takes 3 levels, a 25 346-node print of 0.37 mm edges on which the
+# 1 mm wall's shell solve does not converge even at 1.6 % of the load, so 2; the quick C keeps
+# its 3 — at 2, under-resolved, its stripes did not form on every design), and
+# `[verify] control = "volume"` (through the print's pressure maximum, to the matched load; by
+# pressure the print stops at the geometry's default 4.7 kPa, bent 24° against the design's 60°).
+PRINT_MIN_EDGE = 0.45  # print edge / wall thickness: 0.37 failed, 0.49 and 0.73 solved (session 14)
+
+
+def print_refine_levels(mesh, model, thickness: float, min_edge: float = PRINT_MIN_EDGE) -> int:
+    """The run's pattern subdivision level: `turing.refine_levels(mesh, model)` (≥ 6 edges per
+    expected stripe period), lowered until the print's mean edge (the design mesh's, halved
+    per level) is at least `min_edge × thickness` (mm), and never below 0."""
+    from ..turing import mean_edge_length, refine_levels
+
+    level, edge = refine_levels(mesh, model), mean_edge_length(mesh)
+    while level > 0 and edge / 2.0**level < min_edge * float(thickness):
+        level -= 1
+    return level
+
 STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
     "pattern": {
         "fraction": ((int, float), 0.5, "open_fraction"),
@@ -38,7 +54,8 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "dt": ((int, float), None, "positive"),
         "solver": (str, "auto", ("auto", "klu", "dense", "cg")),
         "integrator": (str, "hand", ("hand", "diffrax")),
-        "refine": ((int, str), 2, "levels"),  # "auto": turing.refine_levels (the CLI's)
+        # "auto": turing.refine_levels (the CLI's); "print": print_refine_levels (the run's)
+        "refine": ((int, str), "print", "run_levels"),
     },
     "verify": {
         "pressure_kpa": ((int, float), None, "positive"),  # None: verify.default_pressure_kpa

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 
-from ._config import RunConfig
+from ._config import RunConfig, print_refine_levels
 
 # the file whose presence marks a finished stage (each stage writes it last)
 STAGE_FILES = {"design": "summary.json", "pattern": "stats.json", "refine": "refine.json",
@@ -119,7 +119,12 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
             model = turing.TuringModel(
                 diffusion=turing.Diffusion(l_u=p["l"], l_v=p["l"], w=p["w"], reading=p["reading"]),
                 length_unit=p["length_unit"])
-            turing.make_pattern(out / "design", d, model, refine=p["refine"],
+            level = p["refine"]
+            if level == "print":
+                mesh, _, _ = turing.read_design(out / "design")
+                level = print_refine_levels(mesh, model, config.verify["thickness"])
+                _say(progress, f"[run] pattern: {level} subdivision level(s) (refine = \"print\")")
+            turing.make_pattern(out / "design", d, model, refine=level,
                                 fraction=p["fraction"], seed=p["seed"], t_max=p["t_max"],
                                 t_min=p["t_min"], tol=p["tol"], scheme=p["scheme"],
                                 solver=p["solver"], dt=p["dt"], integrator=p["integrator"],

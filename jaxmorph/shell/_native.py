@@ -2,9 +2,11 @@
 
 The JAX element (`_element_prepared` over `lax.map` chunks) is the reference and stays the
 path for GPUs, for MITC3+, for differentiation and wherever this kernel is unavailable. On CPU
-`residual_and_tangent` hands the per-element work to `_native_mitc3.cc`: the same arithmetic,
-one C++ loop over elements with fixed-size stack arrays (XLA's batched small products spent
-most of their time writing and re-reading per-element intermediates; `benchmarks/README.md`).
+`residual` and `residual_and_tangent` hand the per-element work, and the scatter of the element
+tangents into the sparse values, to `_native_mitc3.cc`: the same arithmetic, one C++ loop over
+elements with fixed-size stack arrays (XLA's batched small products spent most of their time
+writing and re-reading per-element intermediates, and its scatter with traced indices ~4 µs per
+element; `benchmarks/README.md`, "A compiled element kernel").
 It is an XLA custom call, so it runs inside `jit`, `lax.while_loop` and `vmap` (batched
 designs) with no host round-trip.
 

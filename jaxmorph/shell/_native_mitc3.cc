@@ -135,10 +135,21 @@ inline void nh_law(double C10, double D1, double sk, int64_t steps, const double
     c = c_next;
     if (done) break;
   }
+  // One more Newton step from the stopped c (the JAX law's differentiated step): only
+  // W_c = f_I + f_J α and W_cc = 2 f_IJ α + f_JJ α² at c are needed for it.
+  {
+    const double J2 = alpha * c - beta;
+    const double j13 = 1.0 / std::cbrt(J2);
+    const double j43 = j13 / J2;
+    const double jm1 = 1.0 / std::sqrt(J2);
+    const double I = a11 + a22 + c;
+    const double f_J = -C10 / 3.0 * I * j43 + (1.0 - jm1) / D1;
+    const double f_JJ = 4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * jm1 / J2 / D1;
+    const double gc = C10 * j13 + f_J * alpha;
+    const double hc = 2.0 * (-C10 / 3.0 * j43) * alpha + f_JJ * alpha * alpha;
+    y[5] = c - gc / hc;
+  }
   double g[6], H[6][6];
-  y[5] = c;
-  nh_derivatives(C10, D1, y, g, H);
-  y[5] = c - g[5] / H[5][5];
   nh_derivatives(C10, D1, y, g, H);
   const double A[5] = {2.0, 2.0, 1.0, sk, sk};
   for (int i = 0; i < 5; ++i) {
