@@ -63,6 +63,7 @@ def test_config_defaults_quick_and_errors(tmp_path):
     q = pipeline.config_from_dict("c-shape", quick=True)
     assert q.pattern["refine"] == "print" and q.pattern["l"] == 0.05 and q.verify["steps"] == 4
     assert q.problem.optimiser["max_iter"] == 60  # the design stage's own quick settings (QUICK_CASE)
+    assert q.problem.design["initial"] == "bending"  # reproducible: no round-off symmetry break
     # values given in the config win over --quick
     q2 = pipeline.config_from_dict("c-shape", {"verify": {"steps": 3}}, quick=True)
     assert q2.verify["steps"] == 3

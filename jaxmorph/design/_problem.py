@@ -460,8 +460,14 @@ QUICK = {"geometry": {"length": 40.0, "radius": 5.0, "n_circ": 8, "n_major": 16,
 # within 60 iterations MMA gets further (55.5° against GCMMA's 43.2°, measured in session 6;
 # 58.3° since MMA's asymptote clamp, `design._run.ASYMIN`), GCMMA's monotone descent pays off
 # only over the full case's 200.
+# It starts from the two-sided bending layout (`initial = "bending"`): from the uniform start
+# the bending direction is a round-off decision, and two element kernels (the JAX one, the
+# compiled one) took two paths from iteration 2 — J 5.73 / 3.66, twist 49° / −23°, one of
+# them a design whose pattern did not form at 2 levels; from the bending start both give
+# J 6.095, 56.9°, twist 18°, the print matched at 7.38 kPa, 4.13 mm RMS (session 15,
+# benchmarks/README.md "A reproducible quick C"; the mirrored start's print: 10.3 mm).
 QUICK_CASE = {"c-shape": {"optimiser": {"method": "mma", "max_iter": 60},
-                          "newton": {"n_steps": 4}}}
+                          "newton": {"n_steps": 4}, "design": {"initial": "bending"}}}
 
 
 def builtin_problem(name: str, quick: bool = False, overrides: dict | None = None) -> DesignProblem:
