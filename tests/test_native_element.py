@@ -80,9 +80,11 @@ def test_native_equals_jax_element(law, closed):
     R0, K0 = _rt(model, state, params, lam, delta, "jax")
     np.testing.assert_allclose(R1, R0, rtol=0, atol=1e-13 * np.abs(R0).max())
     np.testing.assert_allclose(K1, K0, rtol=0, atol=1e-13 * np.abs(K0).max())
-    # "auto" is the kernel on this CPU
+    # "auto" is the kernel on this CPU; the values do not depend on how the elements were
+    # shared among threads (element tangents in parallel, the scatter in element order)
     R2, K2 = _rt(model, state, params, lam, delta, "auto")
     np.testing.assert_array_equal(K2, K1)
+    np.testing.assert_array_equal(R2, R1)
     # the residual alone: the same arithmetic as the tangent's, bit for bit
     Rn = _res(model, state, params, lam, delta, "native")
     np.testing.assert_array_equal(Rn, R1)

@@ -23,9 +23,15 @@
 // `rows`, `elements` the padded row count and the mesh's element count per problem; `tangent`
 // (0: the residuals only, `values` unused).
 
+#include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <memory>
+#include <mutex>
+#include <thread>
+#include <vector>
 
 #include "xla/ffi/api/ffi.h"
 
@@ -366,8 +372,52 @@ inline void element(const double* De, const double* x0, const double* tri, const
   std::memcpy(K_out, &K[0][0], sizeof(K));
 }
 
+// A grow-only scratch buffer for the element tangents (a fresh one per call would pay its
+// page faults every Newton iteration), one call at a time.
+std::mutex& ScratchMutex() {
+  static std::mutex m;
+  return m;
+}
+std::vector<double>& Scratch() {
+  static std::vector<double> v;
+  return v;
+}
+
+// `work(lo, hi)` over [0, n) in chunks, on the caller and up to the pool's threads. Chunks are
+// claimed from a shared counter, so the caller finishes alone if no pool thread ever starts;
+// it returns once every claimed chunk is done. A task that starts late finds no chunk left and
+// touches only the shared counters, which it keeps alive (shared_ptr).
+template <typename F>
+void ParallelFor(ffi::ThreadPool& pool, int64_t n, const F& work) {
+  constexpr int64_t kChunk = 64;
+  const int64_t chunks = (n + kChunk - 1) / kChunk;
+  const int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads(), 1), chunks) - 1;
+  if (helpers <= 0) {
+    work(0, n);
+    return;
+  }
+  struct Shared {
+    std::atomic<int64_t> next{0}, done{0};
+  };
+  auto sh = std::make_shared<Shared>();
+  // A task references `work` only while it holds a claimed chunk (the caller waits for those);
+  // afterwards it exits through the counters alone.
+  auto task = [sh, n, chunks, work_ptr = &work]() {
+    for (int64_t c; (c = sh->next.fetch_add(1)) < chunks;) {
+      (*work_ptr)(c * kChunk, std::min(n, (c + 1) * kChunk));
+      sh->done.fetch_add(1, std::memory_order_release);
+    }
+  };
+  for (int64_t t = 0; t < helpers; ++t) {
+    auto copy = task;
+    pool.Schedule(std::move(copy));
+  }
+  task();
+  while (sh->done.load(std::memory_order_acquire) < chunks) std::this_thread::yield();
+}
+
 template <Law kLaw>
-ffi::Error Run(ffi::Buffer<ffi::F64> De, ffi::Buffer<ffi::F64> x0, ffi::Buffer<ffi::F64> tri,
+ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> De, ffi::Buffer<ffi::F64> x0, ffi::Buffer<ffi::F64> tri,
                ffi::Buffer<ffi::F64> Lam, ffi::Buffer<ffi::F64> w, ffi::Buffer<ffi::F64> a,
                ffi::Buffer<ffi::F64> b, ffi::Buffer<ffi::F64> m, ffi::Buffer<ffi::F64> p,
                ffi::Buffer<ffi::S32> scatter, ffi::ResultBuffer<ffi::F64> r,
@@ -405,22 +455,36 @@ ffi::Error Run(ffi::Buffer<ffi::F64> De, ffi::Buffer<ffi::F64> x0, ffi::Buffer<f
   double* v_ = values->typed_data();
   std::memset(v_, 0, sizeof(double) * values->element_count());
   std::memset(r_, 0, sizeof(double) * r->element_count());
-  double Ke[225];
-  for (int64_t bt = 0; bt < B; ++bt) {
-    double* vb = v_ + nnz * bt;
-    for (int64_t j = 0; j < M; ++j) {
-      const int64_t e = Mp * bt + j;
+  if (tangent) {
+    for (int64_t k = 0; k < 225 * M * B; ++k) {
+      if (sc_[k] < 0 || sc_[k] >= nnz) {
+        return ffi::Error::InvalidArgument("jaxmorph_mitc3: scatter index out of range");
+      }
+    }
+  }
+  // Phase 1, in parallel over chunks of elements on XLA's intra-op thread pool: residuals
+  // and element tangents (into a scratch buffer). Phase 2, serial, in element order: the
+  // scatter into the values — the same sums in the same order for any number of threads.
+  const int64_t total = B * M;
+  std::unique_lock<std::mutex> hold(ScratchMutex());
+  std::vector<double>& Ke_all = Scratch();
+  if (tangent && static_cast<int64_t>(Ke_all.size()) < 225 * total) Ke_all.resize(225 * total);
+  double* Ke_ = Ke_all.data();
+  auto work = [&](int64_t lo, int64_t hi) {
+    for (int64_t i = lo; i < hi; ++i) {
+      const int64_t bt = i / M, j = i % M, e = Mp * bt + j;
       element<kLaw>(De_ + 15 * e, x0_ + 9 * e, tri_ + 27 * e, Lam_ + 1080 * e, w_ + 6 * e,
                     a_ + a_size * e, b_ + b_size * e, m_ + 9 * e, p_[e], closed != 0, steps,
-                    r_ + 15 * e, tangent ? Ke : nullptr);
-      if (!tangent) continue;
-      const int32_t* idx = sc_ + 225 * (M * bt + j);
-      for (int k = 0; k < 225; ++k) {
-        if (idx[k] < 0 || idx[k] >= nnz) {
-          return ffi::Error::InvalidArgument("jaxmorph_mitc3: scatter index out of range");
-        }
-        vb[idx[k]] += Ke[k];
-      }
+                    r_ + 15 * e, tangent ? Ke_ + 225 * i : nullptr);
+    }
+  };
+  ParallelFor(pool, total, work);
+  if (tangent) {
+    for (int64_t i = 0; i < total; ++i) {
+      double* vb = v_ + nnz * (i / M);
+      const int32_t* idx = sc_ + 225 * i;
+      const double* Ke = Ke_ + 225 * i;
+      for (int k = 0; k < 225; ++k) vb[idx[k]] += Ke[k];
     }
   }
   return ffi::Error::Success();
@@ -430,6 +494,7 @@ ffi::Error Run(ffi::Buffer<ffi::F64> De, ffi::Buffer<ffi::F64> x0, ffi::Buffer<f
 
 #define JAXMORPH_BIND                                                                    \
   ffi::Ffi::Bind()                                                                       \
+      .Ctx<ffi::ThreadPool>()                                                            \
       .Arg<ffi::Buffer<ffi::F64>>()                                                      \
       .Arg<ffi::Buffer<ffi::F64>>()                                                      \
       .Arg<ffi::Buffer<ffi::F64>>()                                                      \
