@@ -25,13 +25,19 @@ _OFF = ("", "0", "off", "none", "false", "no")
 ENV = "JAXMORPH_CACHE_DIR"
 
 
+def cache_home() -> Path:
+    """jaxmorph's per-user cache root: `$XDG_CACHE_HOME/jaxmorph`, else `~/.cache/jaxmorph`
+    (the compilation cache's `xla/`, the compiled shell kernel's `native/`)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxmorph"
+
+
 def default_directory() -> Path | None:
     """The cache directory from the environment (see the module notes), None if disabled."""
     env = os.environ.get(ENV)
     if env is not None:
         return None if env.strip().lower() in _OFF else Path(env).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "jaxmorph" / "xla"
+    return cache_home() / "xla"
 
 
 def enable(directory=None, min_compile_seconds: float = 0.0) -> Path | None:

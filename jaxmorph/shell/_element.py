@@ -255,6 +255,12 @@ def prepare_element(qref, t, a, material):
     return Lam, qref @ qref.T, w, data
 
 
+def prepared_strains(q, strain_map, gram_ref):
+    """Shell Voigt lamina strains `(6, 5)` at the six points, `ε_pk = Λ_pk : (q qᵀ − Q_ref)`,
+    of nodal vectors `q` `(6, 3)` (positions centred as the prepared reference)."""
+    return (strain_map.reshape(30, 36) @ (q @ q.T - gram_ref).reshape(36)).reshape(6, 5)
+
+
 def element_gradient_tangent_prepared(q, Jd, prepared, material, tangent=True):
     """Gradient of the element strain energy w.r.t. the nodal vectors and its exact Hessian in
     the element's 15 DOFs `(ux, uy, uz, α, β)` per node, from prepared reference data.
@@ -273,7 +279,7 @@ def element_gradient_tangent_prepared(q, Jd, prepared, material, tangent=True):
     """
     Lam, Qref, w, data = prepared
     L = Lam.reshape(30, 36)
-    eps = (L @ (q @ q.T - Qref).reshape(36)).reshape(6, 5)
+    eps = prepared_strains(q, Lam, Qref)
     s, C = jax.vmap(material.stress_and_tangent_prepared)(eps, data)  # (6, 5), (6, 5, 5)
     sw = (w[:, None] * s).reshape(30)
     G2 = 2.0 * (sw @ L).reshape(6, 6)  # G + Gᵀ (Λ symmetric)

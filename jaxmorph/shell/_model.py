@@ -42,6 +42,7 @@ from ._element import (
     element_strain_energy,
     mitc3_strains,
     prepare_element,
+    prepared_strains,
 )
 from ._materials import AbstractShellMaterial
 from . import _mitc3plus  # element option "mitc3+"
@@ -679,8 +680,7 @@ def _native_elements(model, state, params, lam, delta, prepared, tangent):
             x = x0 + De[:, :3]
             d = rotate_director(triads, De[:, 3], De[:, 4])
             q = jnp.concatenate([x - jnp.mean(x, 0), d])
-            eps = jnp.einsum("pkab,ab->pk", Lam, q @ q.T - Qref)
-            return jax.vmap(mat.stress_and_tangent_prepared)(eps, data)
+            return jax.vmap(mat.stress_and_tangent_prepared)(prepared_strains(q, Lam, Qref), data)
 
         s, C = _map_elements(lambda a: stresses(*a), (De, x0, triads, Lam, Qref, data, mat))
         r, K = _native.element_residual_tangent("general", *common, s, C, me, pe, **tail)

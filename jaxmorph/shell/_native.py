@@ -53,11 +53,10 @@ _SYMBOLS = {"linear": "JaxmorphMitc3Linear", "neohookean": "JaxmorphMitc3NeoHook
 
 
 def _directory() -> Path:
+    from ..compilation_cache import cache_home
+
     env = os.environ.get(DIR_ENV)
-    if env:
-        return Path(env).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "jaxmorph" / "native"
+    return Path(env).expanduser() if env else cache_home() / "native"
 
 
 def _compiler() -> str | None:

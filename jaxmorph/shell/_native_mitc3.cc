@@ -31,6 +31,7 @@
 #include <memory>
 #include <mutex>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -125,15 +126,20 @@ inline void nh_law(double C10, double D1, double sk, int64_t steps, const double
   const double beta = a11 * a23 * a23 - 2.0 * a12 * a13 * a23 + a22 * a13 * a13;
   const double c_min = beta / alpha;
   double c = (1.0 + beta) / alpha;
-  for (int64_t it = 0; it < steps; ++it) {
-    const double J2 = alpha * c - beta;
+  // W_c = f_I + f_J α and W_cc = 2 f_IJ α + f_JJ α² at c (det C = α c − β).
+  auto step = [&](double cc) {
+    const double J2 = alpha * cc - beta;
     const double j13 = 1.0 / std::cbrt(J2);
     const double j43 = j13 / J2;
     const double jm1 = 1.0 / std::sqrt(J2);
-    const double I = a11 + a22 + c;
+    const double I = a11 + a22 + cc;
     const double gc = C10 * j13 + alpha * (-C10 / 3.0 * I * j43 + (1.0 - jm1) / D1);
     const double hc = -2.0 / 3.0 * C10 * j43 * alpha +
                       alpha * alpha * (4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * jm1 / J2 / D1);
+    return std::make_pair(gc, hc);
+  };
+  for (int64_t it = 0; it < steps; ++it) {
+    const auto [gc, hc] = step(c);
     const double cn = c - gc / hc;
     const double c_next = (cn > c_min && hc > 0.0) ? cn : 0.5 * (c + c_min);
     // Converged to round-off: the remaining steps would move c by round-off only.
@@ -141,20 +147,9 @@ inline void nh_law(double C10, double D1, double sk, int64_t steps, const double
     c = c_next;
     if (done) break;
   }
-  // One more Newton step from the stopped c (the JAX law's differentiated step): only
-  // W_c = f_I + f_J α and W_cc = 2 f_IJ α + f_JJ α² at c are needed for it.
-  {
-    const double J2 = alpha * c - beta;
-    const double j13 = 1.0 / std::cbrt(J2);
-    const double j43 = j13 / J2;
-    const double jm1 = 1.0 / std::sqrt(J2);
-    const double I = a11 + a22 + c;
-    const double f_J = -C10 / 3.0 * I * j43 + (1.0 - jm1) / D1;
-    const double f_JJ = 4.0 / 9.0 * C10 * I * j43 / J2 + 0.5 * jm1 / J2 / D1;
-    const double gc = C10 * j13 + f_J * alpha;
-    const double hc = 2.0 * (-C10 / 3.0 * j43) * alpha + f_JJ * alpha * alpha;
-    y[5] = c - gc / hc;
-  }
+  // One more Newton step from the stopped c (the JAX law's differentiated step).
+  const auto [gc, hc] = step(c);
+  y[5] = c - gc / hc;
   double g[6], H[6][6];
   nh_derivatives(C10, D1, y, g, H);
   const double A[5] = {2.0, 2.0, 1.0, sk, sk};
