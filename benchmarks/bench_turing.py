@@ -95,14 +95,28 @@ def main():
         print(f"# py-pde {pde.__version__}")
     except ImportError:
         args.no_pypde = True
-    print(f"# steps/s (explicit Euler, 2 species, clamped kinetics), {args.steps} timed steps; "
-          f"jax mesh = general P1 operator (gather), jax grid = the same matrix as a stencil; "
-          f"imex mesh = IMEX steps/s with one KLU factorisation (dt = 1); max|dx| = largest "
-          f"difference of any implementation's final U, V from NumPy's")
-    hdr = (f"{'grid':>9} {'nodes':>7} {'jax mesh':>9} {'jax grid':>9} {'numpy':>7} "
-           f"{'py-pde':>7} {'mesh/np':>7} {'grid/np':>7} {'grid/pde':>8} {'jax jit s':>9} "
-           f"{'pde jit s':>9} {'max|dx|':>9} {'imex mesh':>9}")
+    print(f"# steps/s (explicit Euler, 2 species, clamped kinetics), {args.steps} timed steps, "
+          f"best of 3, wall and CPU (process time); jax mesh = general P1 operator in JAX "
+          f"(gather), native mesh = the same steps by the compiled kernel (temporal blocking; layout s = its "
+          f"host-side layout, once per operator and step, not in the rate), "
+          f"jax grid = the same matrix as a stencil; imex mesh = IMEX steps/s with one KLU "
+          f"factorisation (dt = 1); max|dx| = largest difference of any implementation's final "
+          f"U, V from NumPy's")
+    hdr = (f"{'grid':>9} {'nodes':>7} {'jax mesh':>9} {'native':>8} {'jax grid':>9} "
+           f"{'numpy':>7} {'py-pde':>7} {'| cpu:':>6} {'jax mesh':>9} {'native':>8} {'py-pde':>7} "
+           f"{'nat/pde':>7} {'nat/jax':>7} {'grid/pde':>8} {'pde jit s':>9} {'layout s':>8} "
+           f"{'max|dx|':>9} {'imex mesh':>9}")
     print(hdr)
+
+    def best_of(fn, reps=3):
+        wall = cpu = np.inf
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn()
+            wall = min(wall, time.perf_counter() - t0)
+            cpu = min(cpu, time.process_time() - c0)
+        return out, wall, cpu
+
     for n in args.sizes:
         L = n * 0.01  # h = 0.01 model units (resolves the 0.38 period with 38 nodes)
         g = T.periodic_grid(n, n, L, L)
@@ -110,27 +124,30 @@ def main():
         dt = T.stable_time_step(op, KIN)
         x0 = T.initial_state(g.n_nodes, KIN, seed=1, amplitude=0.05)
         steps = args.steps
-        # JAX: one chunk of `steps` inside lax.scan; first call compiles
-        t0 = time.perf_counter()
-        T.simulate(op, KIN, x0, scheme="explicit", dt=dt, t_max=steps * dt, tol=0.0,
-                   chunk=steps)
-        t_jit = time.perf_counter() - t0
-        best = np.inf
-        for _ in range(3):
+        # The compiled steps alone, like py-pde's reused stepper: one jitted call of `steps`
+        # steps per repetition (first calls compile; the kernel's host-side layout is built
+        # once per operator and step, timed apart).
+        scan = lambda o: jax.jit(lambda x: jax.lax.scan(
+            lambda y, _: (T.euler_step(y, o, KIN, dt), None), x, None, length=steps)[0])
+        f_jax = scan(op)
+        f_jax(x0).block_until_ready()
+        u_jax, w_jax, c_jax = best_of(lambda: f_jax(x0).block_until_ready())
+        finals = [u_jax]
+        w_nat = c_nat = prep_s = np.nan
+        if T.native_status()[0]:
             t0 = time.perf_counter()
-            r = T.simulate(op, KIN, x0, scheme="explicit", dt=dt, t_max=steps * dt, tol=0.0,
-                           chunk=steps)
-            best = min(best, time.perf_counter() - t0)
-        jax_rate = steps / best
+            blocked = T.prepare_explicit(op, KIN, dt)
+            prep_s = time.perf_counter() - t0
+            f_nat = jax.jit(lambda x, b: T.explicit_steps(b, x, steps)[0])
+            f_nat(x0, blocked).block_until_ready()
+            u_nat, w_nat, c_nat = best_of(lambda: f_nat(x0, blocked).block_until_ready())
+            finals.append(u_nat)
         go = T.grid_operator(op, g)  # same matrix, applied as a stencil
-        T.simulate(go, KIN, x0, scheme="explicit", dt=dt, t_max=steps * dt, tol=0.0, chunk=steps)
-        best = np.inf
-        for _ in range(3):
-            t0 = time.perf_counter()
-            rg = T.simulate(go, KIN, x0, scheme="explicit", dt=dt, t_max=steps * dt, tol=0.0,
-                            chunk=steps)
-            best = min(best, time.perf_counter() - t0)
-        grid_rate = steps / best
+        run_grid = lambda: T.simulate(go, KIN, x0, scheme="explicit", dt=dt, t_max=steps * dt,
+                                      tol=0.0, chunk=steps)
+        run_grid()
+        rg, w_grid, c_grid = best_of(run_grid)
+        finals.append(jnp.stack([jnp.asarray(rg.U), jnp.asarray(rg.V)]))
         # NumPy
         x0n = np.asarray(x0)
         U0, V0 = x0n[0].reshape(n, n), x0n[1].reshape(n, n)
@@ -141,21 +158,23 @@ def main():
         Uref, Vref = (numpy_steps(U0, V0, D, (L / n, L / n), dt, steps) if ns != steps
                       else (Un, Vn))
         # every implementation's final U and V against NumPy's
-        err = max(float(np.abs(res.U.reshape(n, n) - Uref).max()) for res in (r, rg))
-        err = max(err, max(float(np.abs(res.V.reshape(n, n) - Vref).max()) for res in (r, rg)))
+        err = max(max(float(np.abs(np.asarray(u[0]).reshape(n, n) - Uref).max()),
+                      float(np.abs(np.asarray(u[1]).reshape(n, n) - Vref).max())) for u in finals)
         # py-pde
-        pde_rate = pde_jit = np.nan
+        w_pde = c_pde = pde_jit = np.nan
         if not args.no_pypde:
             pde, grid, eq = pypde_setup(n, L, D, dt)
             t0 = time.perf_counter()
             state, step = pypde_stepper(pde, grid, eq, U0, V0, dt)
             step(state, 0.0, 2 * dt)  # first call compiles
             pde_jit = time.perf_counter() - t0
-            state[0].data[...] = U0  # same compiled stepper, fresh initial state
-            state[1].data[...] = V0
-            t0 = time.perf_counter()
-            step(state, 0.0, (steps - 0.5) * dt)  # stepper runs while t < t_end
-            pde_rate = steps / (time.perf_counter() - t0)
+
+            def pde_run():
+                state[0].data[...] = U0  # same compiled stepper, fresh initial state
+                state[1].data[...] = V0
+                step(state, 0.0, (steps - 0.5) * dt)  # stepper runs while t < t_end
+
+            _, w_pde, c_pde = best_of(pde_run)
             err = max(err, float(np.abs(state[0].data - Uref).max()),
                       float(np.abs(state[1].data - Vref).max()))
         # IMEX with one KLU factorisation, dt = 1
@@ -163,10 +182,12 @@ def main():
         t0 = time.perf_counter()
         T.simulate(op, KIN, x0, scheme="imex", dt=1.0, t_max=200.0, tol=0.0, chunk=200)
         imex_rate = 200 / (time.perf_counter() - t0)
-        print(f"{n:>4}x{n:<4} {g.n_nodes:>7} {jax_rate:>9.0f} {grid_rate:>9.0f} {np_rate:>7.0f} "
-              f"{pde_rate:>7.0f} {jax_rate / np_rate:>7.2f} {grid_rate / np_rate:>7.2f} "
-              f"{grid_rate / pde_rate:>8.2f} {t_jit:>9.2f} {pde_jit:>9.2f} {err:>9.1e} "
-              f"{imex_rate:>9.0f}", flush=True)
+        rate = lambda t: steps / t
+        print(f"{n:>4}x{n:<4} {g.n_nodes:>7} {rate(w_jax):>9.0f} {rate(w_nat):>8.0f} "
+              f"{rate(w_grid):>9.0f} {np_rate:>7.0f} {rate(w_pde):>7.0f} {'|':>6} "
+              f"{rate(c_jax):>9.0f} {rate(c_nat):>8.0f} {rate(c_pde):>7.0f} "
+              f"{c_pde / c_nat:>7.2f} {c_jax / c_nat:>7.2f} {c_pde / c_grid:>8.2f} "
+              f"{pde_jit:>9.2f} {prep_s:>8.2f} {err:>9.1e} {imex_rate:>9.0f}", flush=True)
     print("# load average at end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 

@@ -92,7 +92,7 @@ FILE_SECONDS = {
     "test_run.py": 55, "test_notebooks.py": 54, "test_sweep.py": 53, "test_turing_model.py": 50,
     "test_shell.py": 48, "test_turing_pattern.py": 45, "test_optim_driver.py": 43,
     "test_newton.py": 37, "test_match.py": 36, "test_mma.py": 26, "test_turing_cli.py": 24,
-    "test_gcmma.py": 21, "test_turing_diffrax.py": 20, "test_verify_cli.py": 18,
+    "test_gcmma.py": 21, "test_turing_native.py": 25, "test_turing_diffrax.py": 20, "test_verify_cli.py": 18,
     "test_compile.py": 18, "test_shape_objectives.py": 13, "test_newton_check.py": 13,
     "test_materials.py": 11, "test_checkpoint.py": 11, "test_mesh.py": 10, "test_linalg.py": 9,
     "test_io.py": 6, "test_export.py": 6, "test_orientation.py": 5, "test_tube.py": 4}

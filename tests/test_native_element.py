@@ -159,19 +159,22 @@ def test_native_refused_for_mitc3plus_and_bad_kernel_names():
 def test_missing_compiler_falls_back_with_one_warning(monkeypatch, tmp_path):
     """Without a C++ compiler the build reports why, `use_native` warns once and the tangent
     comes from the JAX element."""
-    build = _native._load.__wrapped__
-    monkeypatch.setattr(_native, "_compiler", lambda: None)
-    monkeypatch.setenv(_native.DIR_ENV, str(tmp_path))
+    from jaxmorph import native
+
+    raw = native._load.__wrapped__
+    build = lambda: raw(_native._SOURCE, tuple(_native._SYMBOLS.items()))
+    monkeypatch.setattr(native, "_compiler", lambda: None)
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path))
     ok, reason = build()
     assert not ok and "no C++ compiler" in reason
-    monkeypatch.setattr(_native, "_load", lambda: (ok, reason))
-    monkeypatch.setattr(_native, "_warned", False)
-    with pytest.warns(RuntimeWarning, match="compiled shell kernel is unavailable.*no C\\+\\+ compiler"):
+    monkeypatch.setattr(native, "_load", lambda source, targets: (ok, reason))
+    monkeypatch.setattr(native, "_warned", set())
+    with pytest.warns(RuntimeWarning, match="compiled shell kernel.*unavailable.*no C\\+\\+ compiler"):
         assert not _native.use_native("mitc3")
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert not _native.use_native("mitc3")  # once only
-    monkeypatch.setenv(_native.ENV, "off")
+    monkeypatch.setenv(native.ENV, "off")
     assert build() == (False, "disabled by JAXMORPH_NATIVE=off")

@@ -19,6 +19,12 @@ scatter map); `simulate(op, kinetics, scheme="imex"|"explicit", integrator="hand
 cg; diffrax: `diffrax.Euler` at the same fixed step or `diffrax.KenCarp4` with adaptive steps
 and a steady-state event, `_diffrax`); `imex_factory` (the `(M + dt K)` solvers).
 
+**Compiled explicit steps** (`_native`, CPU): `simulate(..., scheme="explicit",
+kernel="auto")` runs the mesh steps in a C++ custom call with temporal blocking (several steps
+per sweep over bandwidth-ordered rows: `SurfaceOperator.order`); `native_status()` (available,
+why not), `prepare_explicit(op, kinetics, dt)` -> `BlockedSteps`, `explicit_steps(blocked, x,
+steps)` -> `(x_new, x_prev)`, usable inside `jit` and `lax` loops (no derivative rule).
+
 **Dynamics** (`_dynamics`, pure and jittable; the one definition every integrator and `refine`
 uses): `vector_field(t, x, (op, kinetics))` (diffrax's signature), `reaction_rate`,
 `diffusion_rate`, `steady_residual` (max |ẋ|), `euler_step`, `imex_step`.
@@ -38,6 +44,8 @@ numbers: homogeneous state, period, alignment, connectivity incl. spanning share
 from ._design import DESIGN_FILE, helical_fibres, read_design, subdivide, write_design
 from ._dynamics import (diffusion_rate, euler_step, imex_step, reaction_rate, steady_residual,
                         vector_field)
+from ._native import BlockedSteps, explicit_steps, native_status
+from ._native import prepare as prepare_explicit
 from ._integrate import (INTEGRATORS, RDResult, critical_time_step, imex_factory, initial_state,
                          simulate, stable_time_step)
 from ._model import (
@@ -105,6 +113,7 @@ __all__ = [
     "diffusion_rate", "euler_step", "imex_step", "reaction_rate", "steady_residual",
     "vector_field", "INTEGRATORS", "RDResult", "critical_time_step", "imex_factory",
     "initial_state", "simulate", "stable_time_step",
+    "BlockedSteps", "explicit_steps", "native_status", "prepare_explicit",
     "READINGS", "Diffusion", "Kinetics", "TuringModel", "diffusion_tensor", "growth_rate",
     "homogeneous_state", "jacobian", "linear_stability", "reaction", "tangent_orientation",
     "GridOperator", "PeriodicGrid", "SurfaceOperator", "element_geometry", "gershgorin_bound",

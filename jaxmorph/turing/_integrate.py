@@ -19,6 +19,7 @@ when klujax is installed), `"dense"` (Cholesky; small meshes), `"cg"` (matrix-fr
 Jacobi-preconditioned conjugate gradients, any backend; `"auto"` elsewhere above 3000 nodes).
 """
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -27,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _native
 from ._dynamics import euler_step, imex_step
 from ._model import Kinetics, homogeneous_state, reaction
 from ._operator import GridOperator, SurfaceOperator, max_eigenvalue, to_dense_stiffness
@@ -282,6 +284,13 @@ def _explicit_chunk(x, op, kin, dt, length_marker):
     return x_new, jnp.max(jnp.abs(x_new - x_prev)) / dt
 
 
+@functools.partial(jax.jit, static_argnums=2)
+def _native_explicit_chunk(x, blocked, steps):
+    """`_explicit_chunk` by the compiled kernel (`_native.explicit_steps`)."""
+    x_new, x_prev = _native.explicit_steps(blocked, x, steps)
+    return x_new, jnp.max(jnp.abs(x_new - x_prev)) / blocked.dt
+
+
 @jax.jit
 def _imex_chunk(x, op, kin, dt, solve, length_marker):
     def step(x, _):
@@ -324,7 +333,8 @@ class RDResult:
 
 def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, scheme="imex",
              dt=None, t_max=5000.0, chunk=200, tol=1e-5, t_min=0.0, solver="auto", seed=0,
-             amplitude=0.01, progress=None, blowup=1e6, integrator="hand") -> RDResult:
+             amplitude=0.01, progress=None, blowup=1e6, integrator="hand",
+             kernel="auto") -> RDResult:
     """Integrate from `x0` `(2, N)` (default: `initial_state(seed, amplitude)`) to a steady state.
 
     **Arguments:**
@@ -343,6 +353,11 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
       steady-state event (`tol`, `t_min` as here; `chunk × dt` model time per compiled call).
       The hand-written IMEX stepper is the faster to a steady state on CPU (measured:
       `benchmarks/README.md`, "diffrax"), hence the default.
+    - `kernel`: explicit hand-written steps on a `SurfaceOperator`: `"auto"` (default) the
+      compiled CPU kernel (`turing.native_status()`; temporal blocking, 1.5–4× the JAX steps,
+      `benchmarks/README.md`, "A compiled reaction–diffusion step") where available, else
+      JAX; `"jax"` always JAX; `"native"` the kernel or an error saying why not. The same
+      states to round-off.
     """
     if scheme not in SCHEMES:
         raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
@@ -380,7 +395,7 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
                                         t_min=float(t_min), solver=solver)
     else:
         advance, used_solver = _hand_advancer(op, kinetics, scheme, dt, int(chunk),
-                                              float(t_max), solver)
+                                              float(t_max), solver, kernel)
     # One host loop for both integrators: `advance(x, t)` runs one compiled chunk and returns
     # `(x, t, accepted steps, rejected steps, max|dx/dt|, ok, steady event)`.
     t0 = time.perf_counter()
@@ -412,7 +427,7 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
                     rejected=rejected)
 
 
-def _hand_advancer(op, kinetics, scheme, dt, chunk, t_max, solver):
+def _hand_advancer(op, kinetics, scheme, dt, chunk, t_max, solver, kernel="auto"):
     """`(advance, solver used)` for the fixed-step `lax.scan` chunks of this module (see
     `simulate`); the time is `steps · dt`, the residual the last step's `max |Δx| / dt`."""
     n_total = int(np.ceil(t_max / dt - 1e-9))
@@ -421,12 +436,20 @@ def _hand_advancer(op, kinetics, scheme, dt, chunk, t_max, solver):
         solve, used = _imex_solver(op, dt, solver)
     dt_j = jnp.asarray(dt, dtype=jnp.float64)
     done = [0]
+    blocked = None
+    if scheme == "explicit" and isinstance(op, SurfaceOperator):
+        if _native.use_kernel(kernel, "simulate"):
+            blocked = _native.prepare(op, kinetics, dt)
+    elif kernel not in _native.KERNELS:
+        raise ValueError(f"simulate: kernel must be one of {_native.KERNELS}, got {kernel!r}")
 
     def advance(x, t):
         k = int(min(chunk, n_total - done[0]))
         marker = jnp.zeros(k)  # its static length sets the scan length
         if scheme == "explicit" and isinstance(op, GridOperator):
             x_new, r = _grid_explicit_chunk(x, op, kinetics, dt_j, marker)
+        elif blocked is not None:
+            x_new, r = _native_explicit_chunk(x, blocked, k)
         elif scheme == "explicit":
             x_new, r = _explicit_chunk(x, op, kinetics, dt_j, marker)
         else:

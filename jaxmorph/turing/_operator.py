@@ -24,6 +24,7 @@ import numpy as np
 
 from ..materials import fibre_orientation_tensor
 from ..mesh import element_geometry
+from ._native import bandwidth_order
 from ._model import TuringModel, tangent_orientation
 
 
@@ -91,6 +92,8 @@ class SurfaceOperator(eqx.Module):
     - `triangles`: `(M, 3)`; `grads`: `(M, 3, 3)` tangent gradients of the hat functions;
       `areas`: `(M,)`; `normals`: `(M, 3)`; `orientation`: `(M, 3, 3)` unit-trace tangent
       orientation tensor per triangle (used by the S5 statistics).
+    - `order`: `(N,)` int32 bandwidth-reducing node order (reverse Cuthill–McKee) for the
+      compiled explicit steps (`_native`), or None (then the mesh's own order).
     """
 
     nbr: jax.Array
@@ -101,6 +104,7 @@ class SurfaceOperator(eqx.Module):
     areas: jax.Array
     normals: jax.Array
     orientation: jax.Array
+    order: jax.Array | None = None
 
     @property
     def n_nodes(self) -> int:
@@ -204,7 +208,8 @@ def surface_operator(geometry, orientation, model: TuringModel = TuringModel()) 
     stiff = jnp.zeros((2, n * width)).at[:, jnp.asarray(pos).reshape(-1)].add(Ke.reshape(2, -1))
     mass = jnp.zeros(n).at[tri.reshape(-1)].add(jnp.repeat(areas / 3.0, 3))
     return SurfaceOperator(jnp.asarray(nbr.T), jnp.swapaxes(stiff.reshape(2, n, width), 1, 2),
-                           mass, tri, grads, areas, normals, at)
+                           mass, tri, grads, areas, normals, at,
+                           jnp.asarray(bandwidth_order(nbr.T)))
 
 
 def to_dense_stiffness(op: SurfaceOperator):
