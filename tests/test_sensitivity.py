@@ -234,3 +234,54 @@ def test_check_gradient_accepts_a_right_and_rejects_a_wrong_gradient():
     assert "best" in str(good)
     with pytest.raises(ValueError, match="shape"):
         check_gradient(f, x, grad=jnp.zeros(3))
+
+
+class _QuadraticLaw(shell.AbstractShellMaterial):
+    """A law with only an energy (the default `prepare` and AD stress path)."""
+
+    mu: jax.Array
+
+    def energy_density(self, E, frame, a):
+        return self.mu * (jnp.sum(E * E) + 3.0 * jnp.sum(a * E) ** 2)
+
+
+def test_material_virtual_work_gradient_is_the_residual_vjp(tube):
+    """`material_virtual_work`'s gradient w.r.t. the orientation and the law's parameters (the
+    design gradient's backward pass) equals `jax.vjp` of the residual w.r.t. them, for SVK, the
+    per-element Neo-Hookean print law and a law given by its energy alone, at a deformed state."""
+    from jaxmorph import verify
+
+    par, x = _design(tube, "angle")
+    a = par.tensor(x, tube.frames)
+    model = tube.model
+    M = tube.mesh.triangles.shape[0]
+    laws = {
+        "svk": tube.params.material,
+        "neo-hookean": verify.NeoHookeanShell(jnp.linspace(0.02, 0.6, M), jnp.full(M, 0.5)),
+        "energy only": _QuadraticLaw(jnp.asarray(0.8)),
+    }
+    lam = jnp.where(model.fixed, 0.0,
+                    jax.random.normal(jax.random.PRNGKey(1), (model.n_dofs,)))
+    one, zero = jnp.asarray(1.0), jnp.zeros(model.n_dofs)
+    for name, law in laws.items():
+        params = eqx.tree_at(lambda p: (p.a, p.material), tube.params, (a, law))
+        params = eqx.tree_at(lambda p: p.pressure, params, 2e-3)
+        state = S.equilibrium(params, model, tube.solver, OPTS)
+        diff = lambda p: (p.a, p.material)
+
+        def via_residual(q):
+            p = eqx.tree_at(diff, params, q)
+            return jnp.dot(lam, shell.free_residual(model, state, p, one, zero))
+
+        def via_work(q):
+            return shell.material_virtual_work(model, state, eqx.tree_at(diff, params, q), lam)
+
+        g_ref = jax.grad(via_residual)(diff(params))
+        g = jax.grad(via_work)(diff(params))
+        ref_flat = jax.flatten_util.ravel_pytree(g_ref)[0]
+        flat = jax.flatten_util.ravel_pytree(g)[0]
+        assert float(jnp.max(jnp.abs(ref_flat))) > 1e-6, name
+        assert float(jnp.max(jnp.abs(flat - ref_flat))) < 1e-10 * float(jnp.max(jnp.abs(ref_flat))), name
+    plus = shell.ShellModel.build(tube.mesh, [shell.clamped("clamped")], element="mitc3+")
+    with pytest.raises(ValueError, match="needs the MITC3 element"):
+        shell.material_virtual_work(plus, state, params, lam)

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from .. import newton
 from ..shell import ShellModel, ShellParams, ShellProblem, ShellState, as_solver
 from ..shell import prescribed_increment, update_state
-from ..shell import free_residual
+from ..shell import free_residual, material_virtual_work
 
 
 class NewtonOptions(eqx.Module):
@@ -97,6 +97,12 @@ class EquilibriumInfo(eqx.Module):
 
 
 def _forward(params, model, solver, opts, guess=None, use_guess=True):
+    state, info, _ = _forward_prepared(params, model, solver, opts, guess, use_guess)
+    return state, info
+
+
+def _forward_prepared(params, model, solver, opts, guess=None, use_guess=True):
+    """`_forward`, also returning the prepared element data of the solve."""
     problem = ShellProblem.of(model, params, solver, opts.max_rotation)
     s0 = model.initial_state(params)
     one = jnp.asarray(1.0)
@@ -113,7 +119,7 @@ def _forward(params, model, solver, opts, guess=None, use_guess=True):
                        use_guess=use_guess)
     ok = sol.result == newton.RESULTS.successful
     return sol.state, EquilibriumInfo(sol.steps, sol.cutbacks, sol.iterations, sol.residual, ok,
-                                      sol.result)
+                                      sol.result), problem.prepared
 
 
 def equilibrium_with_info(params: ShellParams, model: ShellModel, solver=None,
@@ -141,19 +147,25 @@ def check_converged(state: ShellState, info: EquilibriumInfo) -> ShellState:
         "check the boundary conditions): ")
 
 
-def tangent_factorisation(params: ShellParams, model: ShellModel, solver, state: ShellState):
+def tangent_factorisation(params: ShellParams, model: ShellModel, solver, state: ShellState,
+                          prepared=None):
     """The factorised constrained tangent at a converged `state` (Δ = 0, load factor 1), for
-    adjoint solves (`solver.solve_transpose`)."""
+    adjoint solves (`solver.solve_transpose`). `prepared`: `shell.prepare(model, params)` if
+    already at hand."""
     zero = jnp.zeros(model.n_dofs)
-    _, Kc, _ = ShellProblem.of(model, params, solver).constrained(state, jnp.asarray(1.0), zero)
+    problem = ShellProblem.of(model, params, solver)
+    if prepared is not None:
+        problem = eqx.tree_at(lambda q: q.prepared, problem, prepared)
+    _, Kc, _ = problem.constrained(state, jnp.asarray(1.0), zero)
     return solver.factor(Kc)
 
 
 @_equilibrium.def_fwd
 def _equilibrium_fwd(perturbed, params, model, solver, options, guess, use_guess):
-    state, info = _forward(params, model, solver, options, guess, use_guess)
+    state, info, prepared = _forward_prepared(params, model, solver, options, guess, use_guess)
     state = check_converged(state, info)
-    return state, (state, tangent_factorisation(params, model, solver, state))
+    return state, (state, tangent_factorisation(params, model, solver, state, prepared),
+                   prepared)
 
 
 def increment_cotangent(state: ShellState, state_bar: ShellState):
@@ -169,12 +181,20 @@ def increment_cotangent(state: ShellState, state_bar: ShellState):
 @_equilibrium.def_bwd
 def _equilibrium_bwd(res, state_bar, perturbed, params, model, solver, options, guess,
                      use_guess):
-    state, fact = res
-    return _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver)
+    state, fact, prepared = res
+    return _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver, prepared)
 
 
-def _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver):
-    """`p̄ = −(∂R/∂p)ᵀ λ`, `Kᵀ λ = g` (module notes) for the `perturbed` parameters only."""
+def _orientation_or_law_only(model, perturbed) -> bool:
+    """Whether only the orientation `a` and the law's parameters are perturbed (MITC3)."""
+    others = [perturbed.X, perturbed.V, perturbed.thickness, perturbed.pressure,
+              perturbed.forces, perturbed.moments]
+    return model.element == "mitc3" and not any(jax.tree.leaves(others))
+
+
+def _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver, prepared=None):
+    """`p̄ = −(∂R/∂p)ᵀ λ`, `Kᵀ λ = g` (module notes) for the `perturbed` parameters only.
+    `prepared`: the solve's `shell.prepare` data (held geometry of the orientation/law path)."""
     g = increment_cotangent(state, state_bar)
     g_free = jnp.where(model.fixed, 0.0, g)
     lam = solver.solve_transpose(fact, g_free)
@@ -186,6 +206,12 @@ def _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver):
     one = jnp.asarray(1.0)
     zero = jnp.zeros_like(g)
     x_perturbed = bool(perturbed.X)
+    if _orientation_or_law_only(model, perturbed):
+        # δp·(∂R/∂p)ᵀλ through the stresses alone (the designs' case): the kinematics held,
+        # no linearisation of the element (a third of the gradient's trace and compile time).
+        p_bar = jax.grad(lambda p: material_virtual_work(model, state, eqx.combine(p, p_rest),
+                                                         lam, prepared))(p_diff)
+        return jax.tree.map(jnp.negative, p_bar)
     if x_perturbed:  # K^T λ for the reaction term of the fixed translations
         _, vjp = jax.vjp(lambda d, p: free_residual(model, state, eqx.combine(p, p_rest), one, d),
                          zero, p_diff)

@@ -19,7 +19,9 @@ reference, the GPU path and every derivative rule).
 Energy, residual and tangent are pure functions of `(model, state, params, lam, delta)`:
 `total_energy`, `residual`, `residual_and_tangent`; `residual(model, state*, params, λ, 0) = 0`
 at a converged state, the starting point of implicit differentiation w.r.t. `params`
-(`NewtonResult.factorisation` keeps the factorised tangent at the solution).
+(`NewtonResult.factorisation` keeps the factorised tangent at the solution);
+`material_virtual_work(model, state, params, λ)` is `λ · R` through the stresses alone, whose
+gradient w.r.t. the orientation and the law is the residual's VJP that designs need.
 
 The element's quadrature (`QP_RS` in-plane points, `QP_Z` / `QP_H` through the thickness,
 `GAUSS_W` weights) and the Newton pieces `free_residual`, `round_off_floor` are public for the
@@ -48,6 +50,7 @@ from ._model import (
     element_stresses,
     fix,
     line_load,
+    material_virtual_work,
     padded_rows,
     point_load,
     prepare,
@@ -83,7 +86,7 @@ __all__ = [
     "element_energy_gradient_hessian_plus", "element_strain_energy_plus",
     "element_energy_gradient_hessian", "element_strain_energy", "mitc3_strains", "AbstractShellMaterial", "StVenantKirchhoff",
     "shell_strain_vector", "shell_voigt_to_lamina", "DOF_NAMES", "BoundaryCondition", "PreparedElements", "ShellModel", "ShellParams",
-    "ShellState", "clamped", "element_stresses", "fix", "line_load", "padded_rows", "point_load", "prepare", "prescribed",
+    "ShellState", "clamped", "element_stresses", "fix", "line_load", "material_virtual_work", "padded_rows", "point_load", "prepare", "prescribed",
     "prescribed_increment", "residual", "residual_and_tangent", "residual_and_tangent_ad", "simply_supported",
     "strain_energy", "surface_load", "symmetry", "total_energy", "update_state",
     "ConvergenceError", "NewtonResult", "ShellProblem", "StepRecord", "as_solver", "linear_solve",

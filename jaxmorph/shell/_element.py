@@ -261,6 +261,32 @@ def prepared_strains(q, strain_map, gram_ref):
     return (strain_map.reshape(30, 36) @ (q @ q.T - gram_ref).reshape(36)).reshape(6, 5)
 
 
+def element_material_work(De, q0, Lam, Qref, w, qref, a, material, director):
+    """Virtual work `Σ_p w_p s_p · δε_p` of one element's stresses on the strain variation
+    `δε = (∂ε/∂Δ) De` at `Δ = 0`, i.e. `De · r` for the element's elastic residual `r`, as a
+    function of the orientation `a` `(3, 3, 3)` and the law `material` alone (the stresses from
+    `material.prepare` at the lamina frames of `qref`; the strain maps `Lam`, `Qref`, weights
+    `w`, the current nodal vectors and `De` `(3, 5)` held). `q0` `(6, 3)` current nodal vectors
+    (centred positions, directors); `director(De)` `(3, 3)` the directors at increment `De`.
+
+    Its gradient w.r.t. `a` and `material` is `(∂r/∂(a, material))ᵀ De`: the residual's VJP
+    that orientation and material designs need, without linearising the element's kinematics.
+    """
+    zero = jnp.zeros_like(De)
+
+    def strains(D):
+        x = q0[:3] + D[:, :3]
+        return prepared_strains(jnp.concatenate([x - jnp.mean(x, 0), director(D)]), Lam, Qref)
+
+    eps, deps = jax.jvp(strains, (zero,), (De,))
+    eps, deps = jax.lax.stop_gradient((eps, deps))
+    frame = _lamina_frames(qref[:3], qref[3:], jnp.asarray(QP_RS, qref.dtype))
+    a_q = jnp.einsum("qi,ijk->qjk", jnp.asarray(QP_H, qref.dtype), a)
+    data = jax.vmap(material.prepare)(frame, a_q)
+    s = jax.vmap(lambda e, d: material.stress_and_tangent_prepared(e, d)[0])(eps, data)
+    return jnp.sum(w * jnp.sum(s * deps, -1))
+
+
 def element_gradient_tangent_prepared(q, Jd, prepared, material, tangent=True):
     """Gradient of the element strain energy w.r.t. the nodal vectors and its exact Hessian in
     the element's 15 DOFs `(ux, uy, uz, α, β)` per node, from prepared reference data.

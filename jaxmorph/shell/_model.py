@@ -39,6 +39,7 @@ from ..mesh import TriMesh, frames_from_normals, node_normals, triangle_areas
 from ._element import (
     element_energy_gradient_hessian,
     element_gradient_tangent_prepared,
+    element_material_work,
     element_strain_energy,
     mitc3_strains,
     prepare_element,
@@ -576,6 +577,51 @@ def prepare(model: ShellModel, params: ShellParams) -> PreparedElements:
         (qref, _per_element(params.thickness, M, rows), params.a[tri],
          _per_element(params.material, M, rows)))
     return PreparedElements(strain_map=Lam, gram_ref=Qref, weights=w, material=data)
+
+
+# `prepare` as one compiled program (its trace is cached: the implicit VJP's calls at the same
+# shapes reuse the forward's); inlined under an outer trace.
+prepare_jit = eqx.filter_jit(prepare)
+
+
+def material_virtual_work(model: ShellModel, state: ShellState, params: ShellParams, direction,
+                          prepared: PreparedElements | None = None):
+    """`direction · R(Δ = 0)` as a function of the orientation `params.a` and the law
+    `params.material` alone (MITC3): `Σ_e Σ_p w s_p(ε_p; law.prepare(frame_p, a_p)) · δε_p`
+    with `δε` the strain variation of `direction` `(5N,)` at the converged `state` and the
+    geometry (`X`, `V`, `thickness`, the prepared strain maps) held; loads and moments do not
+    depend on `a` or the law. Its gradient w.r.t. `params.a` and `params.material` equals
+    `jax.vjp` of `residual` w.r.t. them (tested) at a fraction of the trace and compile cost:
+    the backward pass of `sensitivity.equilibrium` for orientation and material designs.
+    `prepared`: `prepare(model, params)` (computed by `prepare_jit` when None; held)."""
+    if model.element != "mitc3":
+        raise ValueError(f"material_virtual_work: needs the MITC3 element, got {model.element!r}")
+    if prepared is None:
+        prepared = prepare_jit(model, jax.lax.stop_gradient(params))
+    prepared = jax.lax.stop_gradient(prepared)
+    N = model.n_nodes
+    M = model.mesh.triangles.shape[0]
+    rows = padded_rows(M)
+    tri = model.mesh.triangles[rows]
+    X, V = jax.lax.stop_gradient((params.X[tri], params.V[tri]))
+    qref = jnp.concatenate([X - jnp.mean(X, 1, keepdims=True), V], 1)
+    x, triads = jax.lax.stop_gradient((state.x[tri], state.triads[tri]))
+    q0 = jnp.concatenate([x, triads[:, :, 2]], 1)
+    D = _split(jax.lax.stop_gradient(direction), N)[tri]
+    # padding rows repeat the last element: weight them out
+    real = (jnp.arange(rows.shape[0]) < M).astype(x.dtype)
+
+    def one(args):
+        De, q0e, tr, Lam, Qref, w, qr, ae, mat, keep = args
+        director = lambda d: rotate_director(tr, d[:, 3], d[:, 4])
+        return keep * element_material_work(De, q0e, Lam, Qref, w, qr, ae, mat, director)
+
+    # One vmap, not `lax.map` chunks: the per-element data here are small, and the loop's body
+    # (with the law's `prepare` and its VJP) compiled 2.2 s against 1.0 s (measured).
+    work = jax.vmap(lambda *a: one(a))(D, q0, triads, prepared.strain_map, prepared.gram_ref,
+                                       prepared.weights, qref, params.a[tri],
+                                       _per_element(params.material, M, rows), real)
+    return jnp.sum(work)
 
 
 def _pressure_residual_tangent(x, p, closed):

@@ -34,7 +34,7 @@ from ._model import (
     ShellModel,
     ShellParams,
     ShellState,
-    prepare,
+    prepare_jit,
     prescribed_increment,
     residual,
     residual_and_tangent,
@@ -45,7 +45,7 @@ EPS = float(jnp.finfo(jnp.float64).eps)
 
 
 # Reference-only element data (`prepare`), jitted for the host driver; inlined under a trace.
-_prepare = eqx.filter_jit(prepare)
+_prepare = prepare_jit
 
 
 def _prepared(prepared):
