@@ -153,9 +153,7 @@ def tangent_factorisation(params: ShellParams, model: ShellModel, solver, state:
     adjoint solves (`solver.solve_transpose`). `prepared`: `shell.prepare(model, params)` if
     already at hand."""
     zero = jnp.zeros(model.n_dofs)
-    problem = ShellProblem.of(model, params, solver)
-    if prepared is not None:
-        problem = eqx.tree_at(lambda q: q.prepared, problem, prepared)
+    problem = ShellProblem.of(model, params, solver, prepared=prepared)
     _, Kc, _ = problem.constrained(state, jnp.asarray(1.0), zero)
     return solver.factor(Kc)
 

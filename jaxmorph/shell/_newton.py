@@ -116,10 +116,12 @@ class ShellProblem(newton.AbstractProblem):
                                         default=np.inf)
 
     @classmethod
-    def of(cls, model, params, solver, max_rotation=np.inf):
-        """The problem with its per-solve data (floor weights, prepared element data)."""
-        return cls(model, params, solver, floor_weights(model, params), _prepare(model, params),
-                   max_rotation)
+    def of(cls, model, params, solver, max_rotation=np.inf, prepared=None):
+        """The problem with its per-solve data (floor weights, prepared element data:
+        `prepared`, else `shell.prepare(model, params)`)."""
+        if prepared is None:
+            prepared = _prepare(model, params)
+        return cls(model, params, solver, floor_weights(model, params), prepared, max_rotation)
 
     def initial(self, base, t, guess):
         d = prescribed_increment(self.model, base, self.params, t)
