@@ -378,7 +378,8 @@ def test_a_real_sigint_names_the_checkpoint_and_resume_continues(tmp_path):
     import subprocess
     import sys
 
-    cfg = _cfg(tmp_path, "", base=TINY.replace("max_iter = 2", "max_iter = 8"))
+    # a budget the run cannot finish before the signal (cached, an iteration takes a few ms)
+    cfg = _cfg(tmp_path, "", base=TINY.replace("max_iter = 2", "max_iter = 400"))
     d = tmp_path / "run"
     # the suite's compilation cache where there is one (the kernels of the in-process tiny runs)
     cache = os.environ.get("JAXMORPH_TEST_CACHE")
