@@ -354,7 +354,7 @@ def simulate(op: SurfaceOperator, kinetics: Kinetics = Kinetics(), x0=None, *, s
       The hand-written IMEX stepper is the faster to a steady state on CPU (measured:
       `benchmarks/README.md`, "diffrax"), hence the default.
     - `kernel`: explicit hand-written steps on a `SurfaceOperator`: `"auto"` (default) the
-      compiled CPU kernel (`turing.native_status()`; temporal blocking, 1.5–4× the JAX steps,
+      compiled CPU kernel (`turing.native_status()`; temporal blocking, 1.1–2.1× the JAX steps,
       `benchmarks/README.md`, "A compiled reaction–diffusion step") where available, else
       JAX; `"jax"` always JAX; `"native"` the kernel or an error saying why not. The same
       states to round-off.
