@@ -1,7 +1,8 @@
 """The compiled CPU element kernel (`shell._native`, an XLA FFI custom call): the same residual
-and assembled tangent as the JAX element for every law kind (SVK, Neo-Hookean, a law it does
-not know), open and closed surfaces, nodal moments, padded element rows; under `vmap`; its
-derivatives those of the JAX element; a clear fallback where it cannot be built."""
+and assembled tangent as the JAX element for every law kind (SVK, Neo-Hookean, the stripe
+laminate, a law it does not know), open and closed surfaces, nodal moments, padded element
+rows; under `vmap`; its derivatives those of the JAX element; a clear fallback where it cannot
+be built."""
 
 import functools
 
@@ -13,7 +14,7 @@ import pytest
 
 from jaxmorph import materials, mesh, shell
 from jaxmorph.shell import _native
-from jaxmorph.verify import NeoHookeanShell, two_phase
+from jaxmorph.verify import NeoHookeanShell, StripeLaminate, modulus_ratio_materials, two_phase
 
 OK, REASON = shell.native_status()
 needs_kernel = pytest.mark.skipif(not OK, reason=f"compiled kernel unavailable: {REASON}")
@@ -41,6 +42,7 @@ def _tube(law, n_circ=9):
     mat = {"svk": shell.StVenantKirchhoff(materials.rule_of_mixtures()),
            "nh": two_phase(np.arange(m.n_elements) % 2),
            "nh-scalar": NeoHookeanShell.of(materials.STIFF),
+           "laminate": StripeLaminate.of(*modulus_ratio_materials(20.0), 0.4),
            "general": _ADLaw(materials.rule_of_mixtures())}[law]
     return m, a, mat
 
@@ -54,7 +56,7 @@ def _problem(law):
     params = model.init_params(mat, 0.4, a=a, pressure=2e-3,
                                moments=1e-3 * rng.normal(size=(m.n_nodes, 3)))
     state = model.initial_state(params)
-    scale = 0.05 if law.startswith("nh") else 0.1
+    scale = 0.05 if law.startswith("nh") or law == "laminate" else 0.1
     delta = jnp.asarray(scale * rng.normal(size=model.n_dofs) * np.tile([1, 1, 1, 2, 2], m.n_nodes))
     return law, model, params, state, delta
 
@@ -67,11 +69,13 @@ _rt = eqx.filter_jit(lambda model, state, params, lam, delta, kernel:
 
 @needs_kernel
 @pytest.mark.parametrize("law,closed", [("svk", True), ("svk", False), ("nh", True),
-                                        ("nh", False), ("nh-scalar", True), ("general", True)])
+                                        ("nh", False), ("nh-scalar", True), ("laminate", True),
+                                        ("general", True)])
 def test_native_equals_jax_element(law, closed):
     """Residual and assembled tangent of the compiled kernel equal the JAX element's to
     round-off (follower pressure on an open surface, the volume potential on a closed one;
-    per-element and scalar Neo-Hookean constants; a law the kernel does not know)."""
+    per-element and scalar Neo-Hookean constants; the print's stripe laminate, its damped
+    jump solve in C++; a law the kernel does not know)."""
     law, model, params, state, delta = _problem(law)
     if not closed:
         model = shell.ShellModel.build(model.mesh, [shell.clamped("clamped")], closed=False)

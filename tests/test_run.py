@@ -162,7 +162,7 @@ def test_run_outputs_and_report(run_dir):
     assert s["pattern"]["stripe_period_mm"] == ps["s5"]["stripe_period_mm"]
     # verify re-runs the design at its own load case in its own material: the design's bend
     d = verify.read_design_shape(out / "design")
-    assert float(d.material.E1) == pytest.approx(0.5 * 30.0 + 0.5 * 0.7)
+    assert float(d.material.constants.E1) == pytest.approx(0.5 * 30.0 + 0.5 * 0.7)
     curve = vs["matched"]["design_curve"]
     assert curve["load_fraction"][-1] == pytest.approx(1.0)
     assert curve["bend_deg"][-1] == pytest.approx(ds["bend_angle_deg"], rel=1e-6, abs=1e-6)
@@ -234,6 +234,8 @@ def test_print_moduli_example_config_is_the_laminate_of_the_print():
 
     ex = Path(__file__).resolve().parents[1] / "examples" / "s_print_moduli.toml"
     c = pipeline.load_config("s-shape", ex)
-    assert c.problem.material == pytest.approx(materials.laminate_constants(), rel=1e-15)
+    lam = materials.laminate_constants()
+    assert {k: c.problem.material[k] for k in lam} == pytest.approx(lam, rel=1e-15)
+    assert c.problem.material["law"] == "composite"
     assert c.problem.load["thickness"] == 1.0 and c.verify["match_rule"] == "shape"
     assert c.problem.objective["twist_deg"] == 0.0

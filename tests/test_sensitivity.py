@@ -248,7 +248,8 @@ class _QuadraticLaw(shell.AbstractShellMaterial):
 def test_material_virtual_work_gradient_is_the_residual_vjp(tube):
     """`material_virtual_work`'s gradient w.r.t. the orientation and the law's parameters (the
     design gradient's backward pass) equals `jax.vjp` of the residual w.r.t. them, for SVK, the
-    per-element Neo-Hookean print law and a law given by its energy alone, at a deformed state."""
+    per-element Neo-Hookean print law, the print's stripe laminate (its jump solve held, one
+    differentiated step) and a law given by its energy alone, at a deformed state."""
     from jaxmorph import verify
 
     par, x = _design(tube, "angle")
@@ -259,14 +260,17 @@ def test_material_virtual_work_gradient_is_the_residual_vjp(tube):
         "svk": tube.params.material,
         "neo-hookean": verify.NeoHookeanShell(jnp.linspace(0.02, 0.6, M), jnp.full(M, 0.5)),
         "energy only": _QuadraticLaw(jnp.asarray(0.8)),
+        "stripe laminate": verify.StripeLaminate.of(*verify.modulus_ratio_materials(20.0), 0.4),
     }
     lam = jnp.where(model.fixed, 0.0,
                     jax.random.normal(jax.random.PRNGKey(1), (model.n_dofs,)))
     one, zero = jnp.asarray(1.0), jnp.zeros(model.n_dofs)
+    # the identity holds at any state: one deformed state (the SVK equilibrium) for every law
+    state = S.equilibrium(eqx.tree_at(lambda p: (p.a, p.pressure), tube.params, (a, 2e-3)),
+                          model, tube.solver, OPTS)
     for name, law in laws.items():
         params = eqx.tree_at(lambda p: (p.a, p.material), tube.params, (a, law))
         params = eqx.tree_at(lambda p: p.pressure, params, 2e-3)
-        state = S.equilibrium(params, model, tube.solver, OPTS)
         diff = lambda p: (p.a, p.material)
 
         def via_residual(q):

@@ -31,6 +31,8 @@ variables), `run_design(problem, out_dir, resume)` (MMA with progress, checkpoin
 JSON outputs and the `design.npz` the Turing stage reads; a checkpoint records
 `problem_signature(problem)` and `check_checkpoint_problem` refuses to resume another problem's),
 `bend_angle`, `twist_angle` (re-exported from `jaxmorph.tube`: `(x, x0, tip_ring)` -> degrees).
+`shell_law(material)`: the shell law of a `[material]` table (`law = "composite"`, the SVK
+fibre composite, or `"print-laminate"`, `verify.StripeLaminate`).
 Guards: `estimate_size` / `check_problem_size` (memory, before building), `code_allowed`
 (`JAXMORPH_ALLOW_CODE` for `objective.function` strings).
 """
@@ -60,12 +62,12 @@ from ._problem import (BUILTIN_CASES, SCHEMA, BuiltProblem, DesignProblem, bendi
                        target_curve)
 from ._batch import run_batch, solve_batch
 from ._run import (CompiledDesign, DesignEvaluator, DesignSetup, check_checkpoint_problem, design_setup,
-                   objective_function, problem_signature, run_design, solve_compiled,
+                   shell_law, objective_function, problem_signature, run_design, solve_compiled,
                    unrolled_fibres)
 from ..tube import bend_angle, twist_angle  # the one definition (jaxmorph.tube), re-exported
 from ..linalg import format_gib, machine_memory  # re-exported (the memory guards live in linalg)
 
-__all__ = ["CompiledDesign", "DesignSetup", "design_setup", "objective_function", "run_batch", "solve_batch", "solve_compiled", "bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
+__all__ = ["CompiledDesign", "DesignSetup", "design_setup", "shell_law", "objective_function", "run_batch", "solve_batch", "solve_compiled", "bending_start", "EnclosedVolume", "NodeDisplacement", "NodeDistance", "TargetPositions",
            "TargetDisplacements", "CentrelineTarget", "Scaled", "CurveDistance", "TipPosition",
            "TipTangent", "SectionTangents", "LengthChange", "TipTwist", "WeightedSum", "tube_shape_objective",
            "read_curve", "prepare_curve", "target_curve", "section_targets",

@@ -95,6 +95,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "Em": ((int, float), 0.7, "positive"),
         "Vf": ((int, float), 0.5, "fraction"),
         "nu": ((int, float), 0.49, "poisson"),
+        # "composite": the fibre composite above (SVK); "print-laminate": the printed stripes
+        # (verify.StripeLaminate: the S7 stiff phase and the S7 soft one, or one `ratio` times
+        # softer, at stiff area `fraction`), for designs in the print's own law
+        "law": (str, "composite", ("composite", "print-laminate")),
+        "ratio": ((int, float, type(None)), None, "positive"),
+        "fraction": ((int, float), 0.5, "fraction"),
     },
     "load": {
         "pressure_kpa": ((int, float), 40.0, "positive"),
@@ -267,6 +273,10 @@ def problem_from_dict(d: dict, base: dict | None = None) -> DesignProblem:
 
 def _cross_checks(p: DesignProblem):
     o, g = p.objective, p.geometry
+    if p.design["gradient"] == "adjoint" and p.material["law"] != "composite":
+        raise ValueError("design.gradient: 'adjoint' (the hand-written adjoint, closed-form ∂C/∂a "
+                         "of the composite) needs material.law = 'composite'; use 'autodiff' "
+                         f"with material.law = {p.material['law']!r}")
     if o["kind"] in ("centreline", "twist") and g["kind"] != "tube":
         raise ValueError(f"objective.kind: {o['kind']!r} needs geometry.kind = 'tube', "
                          f"got {g['kind']!r}")

@@ -64,6 +64,23 @@ class DesignSetup(eqx.Module):
     x0: jax.Array
 
 
+def shell_law(material: dict) -> shell.AbstractShellMaterial:
+    """The shell law of a `[material]` table: `law = "composite"` the SVK fibre composite
+    (`materials.rule_of_mixtures(Ef, Em, Vf, nu)`); `"print-laminate"` the printed stripes as
+    one law (`verify.StripeLaminate`: the S7 stiff phase and the S7 soft phase, or one `ratio`
+    times softer, at stiff area `fraction`), so that the design sees the print's large-strain
+    response."""
+    mp = material
+    if mp.get("law", "composite") == "composite":
+        return shell.StVenantKirchhoff(materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"],
+                                                                  mp["nu"]))
+    from ..verify import StripeLaminate, modulus_ratio_materials  # the print's phases
+
+    stiff, soft = (materials.STIFF, materials.SOFT) if mp.get("ratio") is None else \
+        modulus_ratio_materials(mp["ratio"])
+    return StripeLaminate.of(stiff, soft, float(mp.get("fraction", 0.5)))
+
+
 def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
     """Build the mesh, model, parameters, solver and start design of `problem` (host side, once).
     `solver`: an `AbstractLinearSolver` for the model's pattern, or a backend name of
@@ -72,8 +89,7 @@ def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
     b = problem.build()
     m = b.mesh
     model = shell.ShellModel.build(m, list(b.bcs))
-    mp = problem.material
-    law = shell.StVenantKirchhoff(materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"], mp["nu"]))
+    law = shell_law(problem.material)
     ld = problem.load
     params = model.init_params(law, thickness=ld["thickness"], pressure=ld["pressure_kpa"] * 1e-3)
     par = orientation(problem.design["parameterisation"])

@@ -52,7 +52,7 @@ def shapes_figure(run_dir) -> Path | None:
     des = _last(v, "design")
     panels = [(shape, "two-material pattern (Neo-Hookean)")]
     if des is not None:
-        panels.append((des, "orientation design (SVK composite), same pressure"))
+        panels.append((des, "orientation design (its own law), same pressure"))
     own = run_dir / "design" / "deformed.vtu"
     if own.is_file():  # the design stage's own load case (its pressure and wall)
         panels.append((own, "orientation design at the design load"))

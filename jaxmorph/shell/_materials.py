@@ -35,7 +35,8 @@ class AbstractShellMaterial(eqx.Module):
     `native_law` (class attribute): the compiled CPU element kernel's name for the law
     (`shell.native_status`): `"linear"` for a quadratic energy whose `prepare` data is its
     constant `(5, 5)` tangent `D` (stress `D ε`), `"neohookean"` for
-    `verify.NeoHookeanShell`, `"general"` (default) for any other law, whose stress and tangent
+    `verify.NeoHookeanShell`, `"laminate"` for `verify.StripeLaminate` (its `native_data`),
+    `"general"` (default) for any other law, whose stress and tangent
     the kernel takes from `stress_and_tangent_prepared` in JAX.
     """
 

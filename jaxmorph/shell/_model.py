@@ -700,8 +700,8 @@ def _vmapped_elements(model, state, params, lam, delta, tangent, prepared=None):
 def _native_elements(model, state, params, lam, delta, prepared, tangent):
     """Element residuals `(M, 3, 5)` and (`tangent`) the assembled tangent values `(nnz,)` by
     the compiled CPU kernel (`_native`): the whole element for the laws it knows (`native_law`
-    "linear", "neohookean"), else the law's stress and tangent in JAX at the strains and the
-    kinematics compiled. Its derivatives are the JAX element's (`_jax_elements`)."""
+    "linear", "neohookean", "laminate"), else the law's stress and tangent in JAX at the
+    strains and the kinematics compiled. Its derivatives are the JAX element's (`_jax_elements`)."""
     M = model.mesh.triangles.shape[0]
     rows = padded_rows(M)
     tri = model.mesh.triangles[rows]
@@ -721,6 +721,9 @@ def _native_elements(model, state, params, lam, delta, prepared, tangent):
         r, K = _native.element_residual_tangent("neohookean", *common, Qref,
                                                 mat.native_constants(), me, pe,
                                                 steps=mat.newton_steps, **tail)
+    elif law == "laminate":
+        r, K = _native.element_residual_tangent("laminate", *common, Qref,
+                                                mat.native_data(data), me, pe, **tail)
     else:
         def stresses(De, x0, triads, Lam, Qref, data, mat):
             x = x0 + De[:, :3]

@@ -11,9 +11,10 @@ It is an XLA custom call, so it runs inside `jit`, `lax.while_loop` and `vmap` (
 designs) with no host round-trip.
 
 Material laws (`AbstractShellMaterial.native_law`): St. Venant–Kirchhoff (`"linear"`: its
-prepared data is its constant tangent) and the Neo-Hookean print law (`"neohookean"`) run
-entirely in C++; any other law (`"general"`) keeps its stress and tangent in JAX, evaluated at
-the strains, and the kernel does the element's kinematics. Derivatives of the kernel's outputs
+prepared data is its constant tangent), the Neo-Hookean print law (`"neohookean"`) and the
+print's stripe laminate (`"laminate"`, `verify.StripeLaminate`) run entirely in C++; any
+other law (`"general"`) keeps its stress and tangent in JAX, evaluated at the strains, and the
+kernel does the element's kinematics. Derivatives of the kernel's outputs
 (`jax.jvp`, `jax.grad` through `residual_and_tangent`) are the JAX element's (a `custom_jvp`
 in `_model.py`).
 
@@ -34,9 +35,10 @@ from .. import native
 
 _SOURCE = Path(__file__).with_name("_native_mitc3.cc")
 _TARGETS = {"linear": "jaxmorph_mitc3_linear", "neohookean": "jaxmorph_mitc3_neohookean",
-            "general": "jaxmorph_mitc3_general"}
+            "laminate": "jaxmorph_mitc3_laminate", "general": "jaxmorph_mitc3_general"}
 _SYMBOLS = {"jaxmorph_mitc3_linear": "JaxmorphMitc3Linear",
             "jaxmorph_mitc3_neohookean": "JaxmorphMitc3NeoHookean",
+            "jaxmorph_mitc3_laminate": "JaxmorphMitc3Laminate",
             "jaxmorph_mitc3_general": "JaxmorphMitc3General"}
 
 
@@ -62,7 +64,8 @@ def element_residual_tangent(law, closed, De, x0, tri, Lam, w, A, B, m, p, scatt
     **Arguments** (leading axis `Mp` element rows, padded as `PreparedElements`): `law`
     `"linear"` (`A` = `Q_ref` `(Mp, 6, 6)`, `B` = the constant plane-stress matrices
     `(Mp, 6, 5, 5)`), `"neohookean"` (`A` = `Q_ref`, `B` = `(C10, D1, √k)` `(Mp, 3)`, `steps`
-    local Newton steps) or `"general"` (`A` = stresses `(Mp, 6, 5)`, `B` = tangents
+    local Newton steps), `"laminate"` (`A` = `Q_ref`, `B` = `StripeLaminate.native_data`
+    `(Mp, 160)`) or `"general"` (`A` = stresses `(Mp, 6, 5)`, `B` = tangents
     `(Mp, 6, 5, 5)` at the current strains); `closed`: pressure as a volume potential; `De`
     `(Mp, 3, 5)` increments; `x0` `(Mp, 3, 3)` positions; `tri` `(Mp, 3, 3, 3)` triads; `Lam`
     `(Mp, 6, 5, 6, 6)`, `w` `(Mp, 6)` as in `PreparedElements`; `m` `(Mp, 3, 3)` nodal

@@ -13,6 +13,9 @@
 //   - Neo-Hookean (`jaxmorph_mitc3_neohookean`, verify.NeoHookeanShell): Qref (6, 6) and
 //     (C10, D1, sqrt k) (3,), the plane-stress law evaluated here (attribute `steps`: its
 //     local Newton steps);
+//   - stripe laminate (`jaxmorph_mitc3_laminate`, verify.StripeLaminate): Qref (6, 6) and
+//     (T (6, 5, 5) stripe rotations, C10, D1, sqrt k of the stiff and of the soft phase, the
+//     stiff fraction, the phases' local Newton steps, the jump's Newton steps) (160,);
 //   - general law (`jaxmorph_mitc3_general`): s (6, 5) stresses and C (6, 5, 5) tangents
 //     computed by the law in JAX from the strains.
 //   scatter (15, 15) int32 positions of the element tangent's entries in the sparse values (only
@@ -159,10 +162,139 @@ inline void nh_law(double C10, double D1, double sk, int64_t steps, const double
   }
 }
 
-enum class Law { kLinear, kGeneral, kNeoHookean };
+// The fine laminate of two Neo-Hookean phases on the stripe axes (`StripeLaminate`,
+// verify/_laminate.py): at rotated strain e = T eps the phases share E_tt, g_t3 and jump by
+// delta in J = (E_nn, g_tn, g_n3) (e_s = e + (1 - phi) P delta, e_f = e - phi P delta); delta
+// equalises the phases' J tractions by the JAX law's damped Newton steps from 0 (`_solve_jump`:
+// each step halved until |r| falls with finite phases; stop once the step is round-off or no
+// halving helps), then one full step (the JAX law's differentiated step) where converged. Stress
+// s' = phi s_s + (1 - phi) s_f, tangent C' = A - phi (1 - phi) B H^-1 B^T (symmetrised),
+// returned on the lamina axes: s = T^T s', C = T^T C' T. `c` = (C10, D1, sqrt k) stiff, soft,
+// phi, stiff steps, soft steps, jump steps.
+constexpr int kJump[3] = {1, 2, 4};
+constexpr int kHalvings = 20;        // _laminate._HALVINGS
+constexpr double kFinalStep = 1e-10;  // _laminate._FINAL_STEP
+
+// x = H^-1 b for a 3 x 3 H (cofactors).
+inline void solve3(const double H[3][3], const double* b, double* x) {
+  const double c00 = H[1][1] * H[2][2] - H[1][2] * H[2][1];
+  const double c01 = H[1][2] * H[2][0] - H[1][0] * H[2][2];
+  const double c02 = H[1][0] * H[2][1] - H[1][1] * H[2][0];
+  const double inv = 1.0 / (H[0][0] * c00 + H[0][1] * c01 + H[0][2] * c02);
+  const double Hi[3][3] = {
+      {c00, H[0][2] * H[2][1] - H[0][1] * H[2][2], H[0][1] * H[1][2] - H[0][2] * H[1][1]},
+      {c01, H[0][0] * H[2][2] - H[0][2] * H[2][0], H[0][2] * H[1][0] - H[0][0] * H[1][2]},
+      {c02, H[0][1] * H[2][0] - H[0][0] * H[2][1], H[0][0] * H[1][1] - H[0][1] * H[1][0]}};
+  for (int i = 0; i < 3; ++i) x[i] = inv * (Hi[i][0] * b[0] + Hi[i][1] * b[1] + Hi[i][2] * b[2]);
+}
+
+inline double norm3(const double* v) { return std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]); }
+
+inline void laminate_law(const double* c, const double* T, const double* eps, double* s_out,
+                         double* C_out) {
+  const double phi = c[6];
+  const int64_t steps_s = static_cast<int64_t>(c[7]), steps_f = static_cast<int64_t>(c[8]);
+  const int64_t jump_steps = static_cast<int64_t>(c[9]);
+  double e[5];
+  for (int i = 0; i < 5; ++i) {
+    double v = 0.0;
+    for (int j = 0; j < 5; ++j) v += T[5 * i + j] * eps[j];
+    e[i] = v;
+  }
+  double ss[5], sf[5], Cs[25], Cf[25];
+  // The phases at jump d: stresses, tangents, the mismatch r and its Jacobian H; whether finite.
+  auto phases = [&](const double* d, double* r, double H[3][3]) {
+    double es[5], ef[5];
+    std::memcpy(es, e, sizeof(e));
+    std::memcpy(ef, e, sizeof(e));
+    for (int k = 0; k < 3; ++k) {
+      es[kJump[k]] += (1.0 - phi) * d[k];
+      ef[kJump[k]] -= phi * d[k];
+    }
+    nh_law(c[0], c[1], c[2], steps_s, es, ss, Cs);
+    nh_law(c[3], c[4], c[5], steps_f, ef, sf, Cf);
+    bool finite = true;
+    for (int i = 0; i < 3; ++i) {
+      r[i] = ss[kJump[i]] - sf[kJump[i]];
+      finite = finite && std::isfinite(r[i]);
+      for (int j = 0; j < 3; ++j) {
+        H[i][j] = (1.0 - phi) * Cs[5 * kJump[i] + kJump[j]] + phi * Cf[5 * kJump[i] + kJump[j]];
+        finite = finite && std::isfinite(H[i][j]);
+      }
+    }
+    return finite;
+  };
+  double delta[3] = {0.0, 0.0, 0.0}, r[3], H[3][3];
+  phases(delta, r, H);
+  for (int64_t it = 0; it < jump_steps; ++it) {
+    double dd[3];
+    solve3(H, r, dd);
+    if (norm3(dd) <= 1e-15 * (1.0 + norm3(delta))) break;
+    const double r_norm = norm3(r);
+    bool ok = false;
+    double t = 1.0;
+    for (int j = 0; j < kHalvings && !ok; ++j, t *= 0.5) {
+      double cand[3], rc[3], Hc[3][3];
+      for (int k = 0; k < 3; ++k) cand[k] = delta[k] - t * dd[k];
+      if (phases(cand, rc, Hc) && norm3(rc) < r_norm) {
+        ok = true;
+        std::memcpy(delta, cand, sizeof(cand));
+        std::memcpy(r, rc, sizeof(rc));
+        std::memcpy(H, Hc, sizeof(Hc));
+      }
+    }
+    if (!ok) break;
+  }
+  {  // one full step from the stopped jump (r, H are the phases' at it) where it converged
+    double dd[3];
+    solve3(H, r, dd);
+    if (norm3(dd) <= kFinalStep * (1.0 + norm3(delta)))
+      for (int k = 0; k < 3; ++k) delta[k] -= dd[k];
+  }
+  phases(delta, r, H);
+  double sl[5], Cl[5][5], B[5][3], X[3][5];
+  for (int i = 0; i < 5; ++i) {
+    sl[i] = phi * ss[i] + (1.0 - phi) * sf[i];
+    for (int k = 0; k < 3; ++k) B[i][k] = Cs[5 * i + kJump[k]] - Cf[5 * i + kJump[k]];
+  }
+  for (int j = 0; j < 5; ++j) {  // X = H^-1 B^T, column by column
+    const double bj[3] = {B[j][0], B[j][1], B[j][2]};
+    double xj[3];
+    solve3(H, bj, xj);
+    for (int k = 0; k < 3; ++k) X[k][j] = xj[k];
+  }
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j)
+      Cl[i][j] = phi * Cs[5 * i + j] + (1.0 - phi) * Cf[5 * i + j] -
+                 phi * (1.0 - phi) * (B[i][0] * X[0][j] + B[i][1] * X[1][j] + B[i][2] * X[2][j]);
+  double Cy[5][5];
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j) Cy[i][j] = 0.5 * (Cl[i][j] + Cl[j][i]);
+  // Back to the lamina axes: s = T^T s', C = T^T C' T.
+  double CT[5][5];
+  for (int i = 0; i < 5; ++i)
+    for (int j = 0; j < 5; ++j) {
+      double v = 0.0;
+      for (int k = 0; k < 5; ++k) v += Cy[i][k] * T[5 * k + j];
+      CT[i][j] = v;
+    }
+  for (int i = 0; i < 5; ++i) {
+    double v = 0.0;
+    for (int k = 0; k < 5; ++k) v += T[5 * k + i] * sl[k];
+    s_out[i] = v;
+    for (int j = 0; j < 5; ++j) {
+      double w = 0.0;
+      for (int k = 0; k < 5; ++k) w += T[5 * k + i] * CT[k][j];
+      C_out[5 * i + j] = w;
+    }
+  }
+}
+
+enum class Law { kLinear, kGeneral, kNeoHookean, kLaminate };
 
 // One element. Law kLinear: `a` = Qref (6, 6), `b` = D (6, 5, 5); kGeneral: `a` = s (6, 5),
-// `b` = C (6, 5, 5); kNeoHookean: `a` = Qref (6, 6), `b` = (C10, D1, sqrt k).
+// `b` = C (6, 5, 5); kNeoHookean: `a` = Qref (6, 6), `b` = (C10, D1, sqrt k); kLaminate:
+// `a` = Qref (6, 6), `b` = (T (6, 5, 5), the laminate's 10 constants).
 template <Law kLaw>
 inline void element(const double* De, const double* x0, const double* tri, const double* Lam,
                     const double* w, const double* a_in, const double* b_in, const double* m,
@@ -183,7 +315,7 @@ inline void element(const double* De, const double* x0, const double* tri, const
   // Stresses (times the weights): s[p][k]; tangents C[p][k][l].
   double sw[6][5];
   double C_nh[150];
-  const double* C = kLaw == Law::kNeoHookean ? C_nh : b_in;
+  const double* C = (kLaw == Law::kNeoHookean || kLaw == Law::kLaminate) ? C_nh : b_in;
   if (kLaw == Law::kGeneral) {
     for (int pt = 0; pt < 6; ++pt)
       for (int k = 0; k < 5; ++k) sw[pt][k] = w[pt] * a_in[5 * pt + k];
@@ -207,6 +339,8 @@ inline void element(const double* De, const double* x0, const double* tri, const
           for (int l = 0; l < 5; ++l) v += C[25 * pt + 5 * k + l] * eps[l];
           s[k] = v;
         }
+      } else if (kLaw == Law::kLaminate) {
+        laminate_law(b_in + 150, b_in + 25 * pt, eps, s, C_nh + 25 * pt);
       } else {
         nh_law(b_in[0], b_in[1], b_in[2], steps, eps, s, C_nh + 25 * pt);
       }
@@ -322,8 +456,9 @@ inline void element(const double* De, const double* x0, const double* tri, const
   }
   for (int i = 0; i < 15; ++i)
     for (int j = 0; j < i; ++j) K[i][j] = K[j][i];
-  // (Both laws' tangents C are symmetric — SVK's D, the Neo-Hookean condensed Hessian — so the
-  // mirrored product equals the JAX reference's full one to round-off.)
+  // (The laws' tangents C are symmetric — SVK's D, the Neo-Hookean condensed Hessian, the
+  // laminate's symmetrised C' — so the mirrored product equals the JAX reference's full one
+  // to round-off.)
 
   // Geometric stiffness (G2 ⊗ I₃) in the 15 DOFs.
   for (int n = 0; n < 3; ++n)
@@ -426,7 +561,7 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> De, ffi::Buffer<ffi::
   const int64_t B = Mp > 0 ? Mp_all / Mp : 0;
   const int64_t nnz = B > 0 ? static_cast<int64_t>(values->element_count()) / B : 0;
   const int64_t a_size = kLaw == Law::kGeneral ? 30 : 36;
-  const int64_t b_size = kLaw == Law::kNeoHookean ? 3 : 150;
+  const int64_t b_size = kLaw == Law::kNeoHookean ? 3 : kLaw == Law::kLaminate ? 160 : 150;
   if (B == 0 || Mp_all != B * Mp || M > Mp || De.element_count() != 15 * Mp_all ||
       x0.element_count() != 9 * Mp_all || tri.element_count() != 27 * Mp_all ||
       Lam.element_count() != 1080 * Mp_all || w.element_count() != 6 * Mp_all ||
@@ -511,3 +646,4 @@ ffi::Error Run(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> De, ffi::Buffer<ffi::
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxmorphMitc3Linear, Run<Law::kLinear>, JAXMORPH_BIND);
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxmorphMitc3General, Run<Law::kGeneral>, JAXMORPH_BIND);
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxmorphMitc3NeoHookean, Run<Law::kNeoHookean>, JAXMORPH_BIND);
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxmorphMitc3Laminate, Run<Law::kLaminate>, JAXMORPH_BIND);

@@ -6,6 +6,8 @@ the orientation design's.
 
 - `NeoHookeanShell`: the S7 law in the MITC3 shell, plane stress by a local (differentiable)
   solve of the thickness stretch; `two_phase(phase)` per element; `modulus_ratio_materials`.
+- `StripeLaminate`: the printed stripes as one homogeneous law (a fine laminate of the two
+  Neo-Hookean phases along the orientation), for print-aware designs; `stripe_rotation`.
 - `inflate_volume`: volume-controlled inflation (bordered Newton, pressure as multiplier),
   passing pressure maxima; `inflate_arclength`: arc-length control (Riks), through pressure
   maxima and folds of the volume; `cavity_volume`.
@@ -29,9 +31,11 @@ from ._pipeline import (BEND_RULE_MIN_DEG, SHAPE_RISE, DesignShape, InflationSto
                         ShapeStop, default_pressure_kpa, design_shapes, inflate_pattern, matched_load,
                         pattern_design, read_design_shape, read_pattern, refine_pattern,
                         verify_pattern)
+from ._laminate import StripeLaminate, stripe_rotation
 from ._material import NeoHookeanShell, modulus_ratio_materials, two_phase
 
-__all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "VolumePath",
+__all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "StripeLaminate",
+           "stripe_rotation", "VolumePath",
            "cavity_volume", "inflate_volume", "inflate_arclength", "bend_angle",
            "section_normal", "sphere_octant", "tube_octant", "octant_model", "membrane_sphere",
            "membrane_tube", "closed_tube_axial_stretch", "read_pattern", "refine_pattern",

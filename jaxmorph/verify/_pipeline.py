@@ -11,9 +11,9 @@ From a pattern directory (`pattern.npz`: the design mesh, nodal `U`, element `ph
    study's pair `stiff`, `stiff / ratio`);
 3. inflate by pressure control (Newton with cutbacks) or volume control (`inflate_volume`,
    passes pressure maxima) to the requested pressure and record the S8 bend angle per step;
-4. the orientation design at the same pressures (anisotropic SVK composite of the design stage,
-   `a = n⊗n` from the pattern's `fibre` field, on the same mesh) and the shape difference
-   (RMS / max node distance, bend-angle difference);
+4. the orientation design at the same pressures (in the design stage's law: the anisotropic SVK
+   composite or the print laminate; `a = n⊗n` from the pattern's `fibre` field, on the same
+   mesh) and the shape difference (RMS / max node distance, bend-angle difference);
 5. the print against the design's own deformed shape at the **matched load**: the print's load
    of equal S8 bend angle (`_match`; volume control stops once the print bends that far), with
    the pointwise RMS / max distance of the two surfaces there (`summary["matched"]`,
@@ -43,6 +43,7 @@ from ..io import atomic_path, check_output_dir, load_bundle, save_figure, write_
 from ..mesh import TriMesh, triangle_areas, unique_edges
 from ._control import inflate_volume
 from ._match import design_on_print
+from ._laminate import StripeLaminate
 from ._material import two_phase
 
 PATTERN_FILE = "pattern.npz"
@@ -273,17 +274,23 @@ def _follow_arclength(model, params, states, ps, bent, until_bend_deg, pmax, max
     ps.extend(float(p) for p in path.pressures)
 
 
+def _law_name(law) -> str:
+    """How the plots name a design's law."""
+    return "print stripe laminate" if isinstance(law, StripeLaminate) else "SVK composite"
+
+
 def design_shapes(mesh, fibre, pressures, thickness=1.0, material=None, progress=None):
-    """The orientation design at `pressures` (MPa): SVK composite `material`
-    (`materials.TransverselyIsotropic`; default `materials.rule_of_mixtures()`, model.md §2 —
-    pass the design's own, `read_design_shape(...).material`) with `a = n⊗n` from `fibre`.
-    **Returns** `(pressures, states, bend (deg))`."""
+    """The orientation design at `pressures` (MPa): its shell law `material` (a shell law, e.g.
+    `read_design_shape(...).material`, or a `materials.TransverselyIsotropic` composite for
+    SVK; default the SVK `materials.rule_of_mixtures()`, model.md §2) with `a = n⊗n` from
+    `fibre`. **Returns** `(pressures, states, bend (deg))`."""
     model = shell.ShellModel.build(mesh, tube.boundary_conditions(mesh))
     pressures = np.asarray(pressures, float)
     pmax = float(pressures.max())
     material = materials.rule_of_mixtures() if material is None else material
-    params = model.init_params(shell.StVenantKirchhoff(material),
-                               thickness=thickness, a=_fibre_tensors(fibre), pressure=pmax)
+    law = material if isinstance(material, shell.AbstractShellMaterial) else \
+        shell.StVenantKirchhoff(material)
+    params = model.init_params(law, thickness=thickness, a=_fibre_tensors(fibre), pressure=pmax)
     res = shell.solve(model, params, load_factors=pressures / pmax, keep_states=True,
                       progress=progress)
     tip = tube.tip_ring(mesh)
@@ -320,8 +327,8 @@ def _write_pvd(path, files, times):
 class DesignShape(NamedTuple):
     """A tube design at its own load case (`read_design_shape`): reference `X` `(N, 3)` and
     deformed `x` `(N, 3)` nodes (mm), `triangles` `(M, 3)`, its S8 `bend_deg`, `pressure_kPa`,
-    `thickness_mm`, `mesh`, `fibre` `(N, 3)` and the SVK composite `material` it was designed
-    with (`materials.TransverselyIsotropic`)."""
+    `thickness_mm`, `mesh`, `fibre` `(N, 3)` and the shell law `material` it was designed
+    with (`design.shell_law` of its `[material]`: the SVK composite or the print laminate)."""
     X: np.ndarray
     x: np.ndarray
     triangles: np.ndarray
@@ -330,7 +337,7 @@ class DesignShape(NamedTuple):
     thickness_mm: float
     mesh: TriMesh
     fibre: np.ndarray
-    material: materials.TransverselyIsotropic
+    material: shell.AbstractShellMaterial
 
 
 def read_design_shape(design_dir) -> DesignShape:
@@ -349,7 +356,9 @@ def read_design_shape(design_dir) -> DesignShape:
     load, mp = s["problem"]["load"], s["problem"]["material"]
     b = load_bundle(d / "design.npz")  # the reference mesh; deformed.vtu the nodes at the load
     x = np.asarray(meshio.read(d / "deformed.vtu").points, float)
-    material = materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"], mp["nu"])
+    from ..design import shell_law  # the design's law, as its run built it
+
+    material = shell_law(mp)
     return DesignShape(np.asarray(b.mesh.points, float), x, np.asarray(b.mesh.triangles),
                        float(s["bend_angle_deg"]), float(load["pressure_kpa"]),
                        float(load["thickness"]), b.mesh, np.asarray(b.fields["fibre"], float),
@@ -576,7 +585,8 @@ def verify_pattern(pattern_dir, out_dir, *, pressure_kpa=None, steps=8, thicknes
         cols["shape_rms_mm"] = np.concatenate([[np.sqrt(np.mean(d ** 2)) for d in dist],
                                                np.full(len(ps) - n, np.nan)])
         cols["shape_max_mm"] = np.concatenate([[d.max() for d in dist], np.full(len(ps) - n, np.nan)])
-        curves["orientation design (SVK composite)"] = (pd[:n], dbend[:n], "s--")
+        curves[f"orientation design ({_law_name(None if design is None else design.material)})"] = \
+            (pd[:n], dbend[:n], "s--")
         summary.update({"design_final_bend_angle_deg": float(dbend[n - 1]),
                         "shape_rms_mm": float(cols["shape_rms_mm"][n - 1]),
                         "shape_max_mm": float(cols["shape_max_mm"][n - 1]),
@@ -648,7 +658,7 @@ def _matched(out, mesh, phase, X, states, bend, ps, vol, target, pattern_dir, ru
                                    thickness=dt, material=dmaterial)
     fd, fp = 1e3 * np.asarray(dps) / dp, 1e3 * np.asarray(ps) / m.load_kPa
     _plot(out / "bend_normalised.png",
-          {"design (SVK composite, own load case)": (fd, dbends, "s--"),
+          {f"design ({_law_name(dmaterial)}, own load case)": (fd, dbends, "s--"),
            "print (two-material Neo-Hookean)": (fp, bend, "o-")},
           f"S8 bend vs load / matched load: {Path(pattern_dir).name}",
           xlabel="load / matched load", scale=1.0)
