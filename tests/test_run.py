@@ -226,8 +226,9 @@ def test_run_cli_bad_config_is_one_line_error(tmp_path, capsys):
 
 
 def test_print_moduli_example_config_is_the_laminate_of_the_print():
-    """examples/s_print_moduli.toml loads as a run config, and its [material] is exactly
-    `materials.laminate_constants()` of the S7 pair (the numbers cannot drift from the print's)."""
+    """examples/s_print_moduli.toml and c_print_moduli.toml load as run configs, and their
+    [material] is exactly `materials.laminate_constants()` of the S7 pair (the numbers cannot
+    drift from the print's)."""
     from pathlib import Path
 
     from jaxmorph import materials
@@ -239,3 +240,9 @@ def test_print_moduli_example_config_is_the_laminate_of_the_print():
     assert c.problem.material["law"] == "composite"
     assert c.problem.load["thickness"] == 1.0 and c.verify["match_rule"] == "shape"
     assert c.problem.objective["twist_deg"] == 0.0
+    # the C's: the same laminate; the pattern on the twice-refined design mesh, printed on it
+    # refined once more
+    c = pipeline.load_config("c-shape", ex.with_name("c_print_moduli.toml"), quick=True)
+    assert {k: c.problem.material[k] for k in lam} == pytest.approx(lam, rel=1e-15)
+    assert c.problem.load == {"pressure_kpa": 6.0, "thickness": 1.0}
+    assert c.pattern["refine"] == 2 and c.verify["refine"] == 1
