@@ -128,7 +128,7 @@ def test_large_strains_equal_the_tractions_where_full_newton_steps_diverge(eps):
     pair, half stiff) the damped jump solve equalises the phases' tractions across the stripes
     to round-off, with finite stresses; plain full Newton steps from the iso-strain state
     (the undamped solve) diverge or stall there at the first two strains."""
-    from jaxmorph.verify._laminate import _mismatch, _step_at
+    from jaxmorph.verify._laminate import _mismatch
 
     law = verify.StripeLaminate.of()
     e = jnp.asarray(eps)
@@ -138,7 +138,8 @@ def test_large_strains_equal_the_tractions_where_full_newton_steps_diverge(eps):
     assert float(jnp.linalg.norm(r)) <= 1e-12 * float(jnp.abs(s).max())
     if eps[1] > 0:
         d = jnp.zeros(3)
-        for _ in range(10):
-            d = _step_at(law, e, d)
+        for _ in range(10):  # full Newton steps
+            r_d, H_d = _mismatch(law, e, d)
+            d = d - jnp.linalg.solve(H_d, r_d)
         r_full, _ = _mismatch(law, e, d)
         assert not float(jnp.linalg.norm(r_full)) <= 1e-6 * float(jnp.abs(s).max())

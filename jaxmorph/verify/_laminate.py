@@ -164,12 +164,6 @@ def _mismatch(law: StripeLaminate, e, delta):
     return ss[_JUMP] - sf[_JUMP], H
 
 
-def _step_at(law: StripeLaminate, e, delta):
-    """One (full) Newton step of the jump at rotated strain `e` from `delta`."""
-    r, H = _mismatch(law, e, delta)
-    return delta - jnp.linalg.solve(H, r)
-
-
 def _solve_jump(law: StripeLaminate, e):
     """The jump by at most `law.newton_steps` damped Newton steps from 0: each step `−H⁻¹r`
     halved (up to `_HALVINGS` times) until `|r|` falls with finite phases; stops when the step
