@@ -246,3 +246,67 @@ def test_print_moduli_example_config_is_the_laminate_of_the_print():
     assert {k: c.problem.material[k] for k in lam} == pytest.approx(lam, rel=1e-15)
     assert c.problem.load == {"pressure_kpa": 6.0, "thickness": 1.0}
     assert c.pattern["refine"] == 2 and c.verify["refine"] == 1
+
+
+def test_pattern_candidates_config_and_hashes():
+    # a changed [verify] changes which candidate is kept: with candidates > 1 it reruns the
+    # pattern stage too; with one candidate (the default) only the verification
+    c1 = pipeline.config_from_dict("c-shape", {"pattern": {"candidates": 3}})
+    c2 = pipeline.config_from_dict("c-shape", {"pattern": {"candidates": 3},
+                                               "verify": {"ratio": 20.0}})
+    h1, h2 = c1.stage_hashes(), c2.stage_hashes()
+    assert h1["design"] == h2["design"] and h1["pattern"] != h2["pattern"]
+    assert pipeline.config_from_dict("c-shape").pattern["candidates"] == 1
+    for bad in (0, -2, 1.5, "3"):
+        with pytest.raises(ValueError, match="pattern.candidates"):
+            pipeline.config_from_dict("c-shape", {"pattern": {"candidates": bad}})
+
+
+def test_run_keeps_the_pattern_candidate_whose_print_is_closest(run_dir):
+    """`[pattern] candidates = 2` on the tiny run (its design stage reused): two seeds'
+    patterns, each printed and matched; the kept one is the one of least RMS, its files are
+    the stage's pattern, and the verify stage's matched RMS is the kept candidate's."""
+    import shutil
+
+    out = run_dir / "cand"
+    shutil.copytree(run_dir / "out" / "design", out / "design")
+    cfg = run_dir / "cand.toml"
+    cfg.write_text(TINY.replace('refine = 2\n', 'refine = 2\ncandidates = 2\n', 1))
+    assert main(["run", "c-shape", "-c", str(cfg), "-o", str(out), "--resume", "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert [s["stages"][st]["skipped"] for st in pipeline.STAGES] == [True, False, False]
+    table = json.loads((out / "pattern" / "candidates.json").read_text())
+    rows = table["candidates"]
+    assert [r["seed"] for r in rows] == [0, 1] and all(r["error"] is None for r in rows)
+    best = min(rows, key=lambda r: (not r["reached"], r["rms_mm"]))
+    assert table["chosen_seed"] == best["seed"] and [r["chosen"] for r in rows].count(True) == 1
+    # the two seeds give two different patterns, and the stage's pattern is the kept one's
+    import numpy as np
+
+    U = {r["seed"]: np.load(out / "pattern" / "candidates" / f"seed_{r['seed']}" / "pattern"
+                            / "pattern.npz")["field.U"] for r in rows}
+    assert not np.allclose(U[0], U[1])
+    np.testing.assert_array_equal(np.load(out / "pattern" / "pattern.npz")["field.U"],
+                                  U[best["seed"]])
+    vs = json.loads((out / "verify" / "summary.json").read_text())
+    assert vs["matched"]["rms_mm"] == pytest.approx(best["rms_mm"], rel=1e-9)
+    rj = json.loads((out / "report.json").read_text())
+    assert rj["pattern_seed"] == best["seed"] and rj["pattern_candidates"] == 2
+    report = (out / "report.md").read_text()
+    assert "## Pattern candidates" in report and report.count("**yes**") == 1
+
+
+def test_pattern_candidates_none_verified_is_one_clear_error(tmp_path):
+    from jaxmorph.pipeline._candidates import choose_pattern
+
+    def make(src, dst, seed):
+        dst.mkdir(parents=True)
+
+    def fails(src, dst):
+        raise ValueError("the print's shell solve did not converge")
+
+    with pytest.raises(RuntimeError, match=r"none of the 2 pattern candidates \(seeds 4–5\).*"
+                                           r"seed 4: ValueError: the print's shell"):
+        choose_pattern(tmp_path, tmp_path / "p", 2, 4, make, fails)
+    with pytest.raises(ValueError, match="n ≥ 2"):
+        choose_pattern(tmp_path, tmp_path / "q", 1, 0, make, fails)

@@ -56,6 +56,9 @@ STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
         "integrator": (str, "hand", ("hand", "diffrax")),
         # "auto": turing.refine_levels (the CLI's); "print": print_refine_levels (the run's)
         "refine": ((int, str), "print", "run_levels"),
+        # patterns formed (seeds seed … seed + candidates − 1), each printed with [verify]'s
+        # settings; the one whose print lies closest to the design is kept (`_candidates`)
+        "candidates": (int, 1, "n>=1"),
     },
     "verify": {
         "pressure_kpa": ((int, float), None, "positive"),  # None: verify.default_pressure_kpa
@@ -132,7 +135,10 @@ class RunConfig:
         d = self.to_dict()
         parts, out = [], {}
         for stage in self.stages:
-            parts.append(json.dumps(d[stage], sort_keys=True, default=str))
+            own = d[stage]
+            if stage == "pattern" and own.get("candidates", 1) > 1:
+                own = {**own, "verify (chooses the candidate)": d["verify"]}
+            parts.append(json.dumps(own, sort_keys=True, default=str))
             out[stage] = hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
         return out
 

@@ -191,6 +191,15 @@ def write_report(run_dir, summary: dict) -> Path:
         lines += ["", f"## {title}", "", "| quantity | value |", "|---|---|"]
         for k, v in summary[sec].items():
             lines.append(f"| {k} | {_fmt(v)} |")
+    if summary.get("pattern_candidates"):
+        lines += ["", "## Pattern candidates (one design, several seeds; the closest print kept)",
+                  "", "| seed | print RMS at the matched load (mm) | RMS / L | load (kPa) | "
+                  "reached | closest shape RMS (mm) | chosen |", "|---|---|---|---|---|---|---|"]
+        for c in summary["pattern_candidates"]:
+            cells = [c["seed"]] + [c["error"] if c["error"] and k == "rms_mm" else c[k] for k in
+                                   ("rms_mm", "rms_over_length", "load_kPa", "reached",
+                                    "closest_rms_mm")] + ["**yes**" if c["chosen"] else ""]
+            lines.append("| " + " | ".join(_fmt(v) for v in cells) + " |")
     lines += ["", "## Figures", ""]
     for title, rel in {**FIGURES, **REFINE_FIGURES}.items():
         if (run_dir / rel).is_file():

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 
+from ._candidates import CANDIDATES_FILE, choose_pattern
 from ._config import RunConfig, print_refine_levels
 
 # the file whose presence marks a finished stage (each stage writes it last)
@@ -124,11 +125,19 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                 mesh, _, _ = turing.read_design(out / "design")
                 level = print_refine_levels(mesh, model, config.verify["thickness"])
                 _say(progress, f"[run] pattern: {level} subdivision level(s) (refine = \"print\")")
-            turing.make_pattern(out / "design", d, model, refine=level,
-                                fraction=p["fraction"], seed=p["seed"], t_max=p["t_max"],
-                                t_min=p["t_min"], tol=p["tol"], scheme=p["scheme"],
-                                solver=p["solver"], dt=p["dt"], integrator=p["integrator"],
-                                progress=None if progress is None else True)
+            make = lambda src, dst, seed: turing.make_pattern(  # noqa: E731
+                src, dst, model, refine=level, fraction=p["fraction"], seed=seed,
+                t_max=p["t_max"], t_min=p["t_min"], tol=p["tol"], scheme=p["scheme"],
+                solver=p["solver"], dt=p["dt"], integrator=p["integrator"],
+                progress=None if progress is None else True)
+            if p["candidates"] == 1:
+                make(out / "design", d, p["seed"])
+            else:
+                choose_pattern(out / "design", d, p["candidates"], p["seed"], make,
+                               lambda src, dst: _verify(config, src, dst, out, None,
+                                                        compare_design=False),
+                               progress=None if progress is None else
+                               (lambda text: _say(progress, f"[run] pattern: {text}")))
         elif stage == "refine":
             r, v = config.refine, config.verify
             refine.refine_pattern(out / "pattern", d, problem=config.problem,
@@ -139,19 +148,11 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
                                   t_relax=r["t_relax"], filter_radius=r["filter_radius"],
                                   steady=r["steady"], progress=progress)
         else:
-            v = config.verify
             prog = None if progress is None else (
                 lambda r: _say(progress, f"  {r}" if isinstance(r, str) else
                                f"  λ = {r.load_factor:.4f} {'ok' if r.converged else 'cut'}"))
             source = out / ("refine" if "refine" in config.stages else "pattern")
-            verify.verify_pattern(source, d, pressure_kpa=v["pressure_kpa"],
-                                  steps=v["steps"], thickness=v["thickness"], refine=v["refine"],
-                                  ratio=v["ratio"], control=v["control"],
-                                  max_volume_ratio=v["max_volume_ratio"],
-                                  compare_design=v["compare_design"], progress=prog,
-                                  design_dir=out / "design" if config.problem.geometry["kind"]
-                                  == "tube" else None, match=v["match"],
-                                  match_rule=v["match_rule"])
+            _verify(config, source, d, out, prog)
         seconds[stage] = round(time.perf_counter() - ts, 2)
         _mark(out, stage, hashes[stage], True, cfg[stage], seconds[stage])
     from ._report import overlay_figure, shapes_figure, write_report
@@ -166,6 +167,22 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
     return summary
 
 
+def _verify(config, source, dest, out, progress, compare_design=None):
+    """`verify.verify_pattern` of the pattern directory `source` into `dest` at the run's
+    `[verify]` settings (matched against the run's design for a tube)."""
+    from .. import verify
+
+    v = config.verify
+    return verify.verify_pattern(
+        source, dest, pressure_kpa=v["pressure_kpa"], steps=v["steps"], thickness=v["thickness"],
+        refine=v["refine"], ratio=v["ratio"], control=v["control"],
+        max_volume_ratio=v["max_volume_ratio"],
+        compare_design=v["compare_design"] if compare_design is None else compare_design,
+        progress=progress,
+        design_dir=out / "design" if config.problem.geometry["kind"] == "tube" else None,
+        match=v["match"], match_rule=v["match_rule"])
+
+
 def headline(config, summary) -> dict:
     """`report.json`: the run's headline numbers (None where a stage does not define one):
     `target_bend_deg` (a C-shape's target), `design_bend_deg`, `design_rms_mm` (centreline to
@@ -174,7 +191,8 @@ def headline(config, summary) -> dict:
     `print_match_rule`, `print_closest_load` / `print_closest_rms_mm` (under the bend rule: the
     path's state closest to the design's shape, `verify`'s shape rule on the same path),
     `print_peak_bend_deg` (the largest bend on the print's path) and `print_limit_passed` (the
-    path was followed past it: the print does not bend further), `tube_length_mm`, `wall_s`."""
+    path was followed past it: the print does not bend further), `tube_length_mm`,
+    `pattern_seed` (the printed pattern's seed: the best of `pattern_candidates`), `wall_s`."""
     o, g = config.problem.objective, config.problem.geometry
     d, m = summary.get("design", {}), summary.get("matched") or {}
     arc = o["kind"] == "centreline" and o["curve"] == "arc" and not o["curve_file"]
@@ -190,6 +208,9 @@ def headline(config, summary) -> dict:
             "print_peak_bend_deg": (summary.get("bend_peak") or {}).get("bend_deg"),
             "print_limit_passed": (summary.get("bend_peak") or {}).get("passed"),
             "tube_length_mm": float(g["length"]) if g["kind"] == "tube" else None,
+            "pattern_seed": next((c["seed"] for c in summary.get("pattern_candidates", ())
+                                  if c["chosen"]), config.pattern["seed"]),
+            "pattern_candidates": config.pattern["candidates"],
             "wall_s": summary.get("seconds")}
 
 
@@ -201,6 +222,9 @@ def collect_summary(out, config, hashes, skipped, seconds) -> dict:
     s5 = ps.get("s5", {})
     pick = lambda d, keys: {k: d[k] for k in keys if k in d}  # noqa: E731
     extra = {}
+    cand = out / "pattern" / CANDIDATES_FILE
+    if config.pattern.get("candidates", 1) > 1 and cand.is_file():
+        extra["pattern_candidates"] = json.loads(cand.read_text())["candidates"]
     if "refine" in config.stages:
         rs = json.loads((out / "refine" / "refine.json").read_text())
         extra["refine"] = {

@@ -1,0 +1,76 @@
+"""The print's distance from its design over pattern seeds, at stiffness ratios R (issue 14
+item 4: "print-vs-design RMS at the matched load for C and S at ratios 10, 20, 60, 100").
+
+Each row is one `jaxmorph run CASE --quick` of the design in the print's linear moduli
+(`materials.laminate_constants()` of the pair verify prints at ratio R,
+`verify.modulus_ratio_materials(R)`: the S7 stiff phase and one R times softer; 1 mm wall, the design load scaled by 60.26 / R from the example configs'), with `[pattern]
+candidates = N`: N Turing patterns of the one design (seeds 0 … N−1), each printed and compared
+with the design at the matched load; the run keeps the closest. The table lists every seed's
+RMS / L, their mean and spread, and the kept one's.
+
+    python benchmarks/study_print_candidates.py [--cases c-shape,s-shape] [--ratios 10,20,60,100]
+        [--candidates 4] [--out /tmp/print_candidates]
+
+Runs resume (`--resume` of `jaxmorph run`): a finished row is read back, not recomputed.
+Prints a Markdown table; one row takes 2–5 minutes on a 2-core box.
+"""
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+from jaxmorph import materials, pipeline, verify
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+CONFIGS = {"c-shape": EXAMPLES / "c_print_moduli.toml", "s-shape": EXAMPLES / "s_print_moduli.toml"}
+S7_RATIO = float(materials.STIFF.C10 / materials.SOFT.C10)
+
+
+def config(case, ratio, candidates):
+    import tomllib
+
+    d = tomllib.loads(CONFIGS[case].read_text())
+    d["material"] = {**d["material"],
+                     **materials.laminate_constants(*verify.modulus_ratio_materials(ratio))}
+    d["load"]["pressure_kpa"] = d["load"]["pressure_kpa"] * S7_RATIO / ratio
+    d.setdefault("pattern", {})["candidates"] = candidates
+    d.setdefault("verify", {})["ratio"] = ratio
+    return pipeline.config_from_dict(case, d, quick=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", default="c-shape,s-shape")
+    ap.add_argument("--ratios", default="10,20,60,100")
+    ap.add_argument("--candidates", type=int, default=4)
+    ap.add_argument("--out", default="/tmp/print_candidates")
+    a = ap.parse_args()
+    print("| case | R | design load (kPa) | design: bend, centreline RMS | RMS / L per seed (matched "
+          "load) | mean ± sd | kept: seed, RMS / L, load (kPa) | run wall / CPU s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for case in a.cases.split(","):
+        for r in [float(v) for v in a.ratios.split(",")]:
+            cfg = config(case, r, a.candidates)
+            out = Path(a.out) / f"{case}_R{r:g}"
+            w, c = time.perf_counter(), time.process_time()
+            s = pipeline.run_pipeline(cfg, out, resume=True, progress=None)
+            w, c = time.perf_counter() - w, time.process_time() - c
+            rows = s["pattern_candidates"]
+            per = [x["rms_over_length"] for x in rows]
+            ok = [v for v in per if v is not None]
+            kept = next(x for x in rows if x["chosen"])
+            d, m = s["design"], s.get("matched", {})
+            print(f"| {case} | {r:g} | {cfg.problem.load['pressure_kpa']:.3g} | "
+                  f"{d['bend_angle_deg']:.1f}°, {d['centreline_rms_error_mm']:.2f} mm | "
+                  + ", ".join("—" if v is None else f"{100 * v:.2f} %" for v in per) + " | "
+                  + (f"{100 * statistics.mean(ok):.2f} ± {100 * statistics.stdev(ok):.2f} %"
+                     if len(ok) > 1 else "—")
+                  + f" | {kept['seed']}, {100 * m.get('rms_over_length', float('nan')):.2f} %, "
+                  f"{m.get('load_kPa', float('nan')):.3g} | {w:.0f} / {c:.0f} |", flush=True)
+            (out / "study_row.json").write_text(json.dumps({"per_seed": per, "kept": kept}))
+
+
+if __name__ == "__main__":
+    main()
