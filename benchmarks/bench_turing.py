@@ -79,6 +79,8 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256, 316])
     ap.add_argument("--steps", type=int, default=400, help="timed steps per run")
     ap.add_argument("--no-pypde", action="store_true")
+    ap.add_argument("--tubes", type=int, nargs="*", default=[64, 128, 200],
+                    help="n_circ of the capped tubes (80 x 5 mm) of the second table (none: skip)")
     args = ap.parse_args()
     warnings.filterwarnings("ignore")  # py-pde deprecation chatter
     model = T.TuringModel(length_unit=1.0)
@@ -188,7 +190,69 @@ def main():
               f"{rate(c_jax):>9.0f} {rate(c_nat):>8.0f} {rate(c_pde):>7.0f} "
               f"{c_pde / c_nat:>7.2f} {c_jax / c_nat:>7.2f} {c_pde / c_grid:>8.2f} "
               f"{pde_jit:>9.2f} {prep_s:>8.2f} {err:>9.1e} {imex_rate:>9.0f}", flush=True)
+    if args.tubes:
+        tube_table(args, model, D, best_of)
     print("# load average at end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
+
+
+def tube_table(args, model, D, best_of):
+    """The same steps on what every design uses: a capped tube (`mesh.closed_tube(80, 5,
+    n_circ)`, fibres along the axis), the JAX mesh path and the compiled kernel, beside py-pde
+    on a doubly periodic n × n grid of about the same node count (py-pde has no surface
+    meshes; its 5-point stencil is cheaper per node than the tube's 6–7 neighbour P1 rows).
+    The torus of the first table is the hard case of the kernel's row order (reverse
+    Cuthill–McKee bandwidth 3n there, ≈ n_circ on a tube)."""
+    from jaxmorph import mesh as M
+
+    print("\n# capped tubes (80 x 5 mm, fibres along the axis) vs py-pde on a periodic grid of "
+          "about the same node count; steps/s, best of 3, CPU = process time")
+    print(f"{'n_circ':>6} {'nodes':>7} {'band':>5} {'levels':>6} {'jax mesh':>9} {'native':>8} "
+          f"{'pde grid':>8} {'py-pde':>7} {'| cpu:':>6} {'jax mesh':>9} {'native':>8} {'py-pde':>7} "
+          f"{'nat/pde':>7} {'nat/jax':>7} {'max|dx| nat-jax':>15}")
+    steps = args.steps
+    for nc in args.tubes:
+        m = M.closed_tube(80.0, 5.0, nc)
+        op = T.surface_operator(m, jnp.tile(jnp.array([0.0, 0.0, 1.0]), (m.n_nodes, 1)), model)
+        dt = T.stable_time_step(op, KIN)
+        x0 = T.initial_state(m.n_nodes, KIN, seed=1, amplitude=0.05)
+        f_jax = jax.jit(lambda x: jax.lax.scan(
+            lambda y, _: (T.euler_step(y, op, KIN, dt), None), x, None, length=steps)[0])
+        f_jax(x0).block_until_ready()
+        u_jax, w_jax, c_jax = best_of(lambda: f_jax(x0).block_until_ready())
+        w_nat = c_nat = np.nan
+        band = levels = 0
+        err = np.nan
+        if T.native_status()[0]:
+            blocked = T.prepare_explicit(op, KIN, dt)
+            band, levels = blocked.bandwidth, blocked.levels
+            f_nat = jax.jit(lambda x, b: T.explicit_steps(b, x, steps)[0])
+            f_nat(x0, blocked).block_until_ready()
+            u_nat, w_nat, c_nat = best_of(lambda: f_nat(x0, blocked).block_until_ready())
+            err = float(jnp.abs(u_nat - u_jax).max())
+        n = int(round(np.sqrt(m.n_nodes)))
+        w_pde = c_pde = np.nan
+        if not args.no_pypde:
+            L = n * 0.01
+            gx0 = np.asarray(T.initial_state(n * n, KIN, seed=1, amplitude=0.05))
+            U0, V0 = gx0[0].reshape(n, n), gx0[1].reshape(n, n)
+            pdt = T.stable_time_step(T.surface_operator(
+                T.periodic_grid(n, n, L, L), jnp.tile(jnp.array([1.0, 0.0, 0.0]), (n * n, 1)),
+                model), KIN)
+            pde, grid, eq = pypde_setup(n, L, D, pdt)
+            state, step = pypde_stepper(pde, grid, eq, U0, V0, pdt)
+            step(state, 0.0, 2 * pdt)
+
+            def pde_run():
+                state[0].data[...] = U0
+                state[1].data[...] = V0
+                step(state, 0.0, (steps - 0.5) * pdt)
+
+            _, w_pde, c_pde = best_of(pde_run)
+        rate = lambda t: steps / t
+        print(f"{nc:>6} {m.n_nodes:>7} {band:>5} {levels:>6} {rate(w_jax):>9.0f} {rate(w_nat):>8.0f} "
+              f"{f'{n}x{n}':>8} {rate(w_pde):>7.0f} {'|':>6} {rate(c_jax):>9.0f} "
+              f"{rate(c_nat):>8.0f} {rate(c_pde):>7.0f} {c_pde / c_nat:>7.2f} "
+              f"{c_jax / c_nat:>7.2f} {err:>15.1e}", flush=True)
 
 
 if __name__ == "__main__":

@@ -11,12 +11,16 @@ RMS / L, their mean and spread, and the kept one's.
     python benchmarks/study_print_candidates.py [--cases c-shape,s-shape] [--ratios 10,20,60,100]
         [--candidates 4] [--out /tmp/print_candidates]
 
-Runs resume (`--resume` of `jaxmorph run`): a finished row is read back, not recomputed.
+Each row is its own `jaxmorph run` process, with `--resume`: a finished row is read back, not
+recomputed.
 Prints a Markdown table; one row takes 2–5 minutes on a 2-core box.
 """
 
 import argparse
 import json
+import resource
+import subprocess
+import sys
 import statistics
 import time
 from pathlib import Path
@@ -28,7 +32,8 @@ CONFIGS = {"c-shape": EXAMPLES / "c_print_moduli.toml", "s-shape": EXAMPLES / "s
 S7_RATIO = float(materials.STIFF.C10 / materials.SOFT.C10)
 
 
-def config(case, ratio, candidates):
+def config(case, ratio, candidates) -> dict:
+    """The run config (a TOML-able dict of sections) of one row."""
     import tomllib
 
     d = tomllib.loads(CONFIGS[case].read_text())
@@ -37,7 +42,15 @@ def config(case, ratio, candidates):
     d["load"]["pressure_kpa"] = d["load"]["pressure_kpa"] * S7_RATIO / ratio
     d.setdefault("pattern", {})["candidates"] = candidates
     d.setdefault("verify", {})["ratio"] = ratio
-    return pipeline.config_from_dict(case, d, quick=True)
+    pipeline.config_from_dict(case, d, quick=True)  # valid before any work
+    return d
+
+
+def _toml(d: dict) -> str:
+    val = lambda v: (("true" if v else "false") if isinstance(v, bool) else  # noqa: E731
+                     f'"{v}"' if isinstance(v, str) else repr(v))
+    return "\n".join(f"[{sec}]\n" + "".join(f"{k} = {val(v)}\n" for k, v in t.items())
+                     for sec, t in d.items())
 
 
 def main():
@@ -54,15 +67,26 @@ def main():
         for r in [float(v) for v in a.ratios.split(",")]:
             cfg = config(case, r, a.candidates)
             out = Path(a.out) / f"{case}_R{r:g}"
-            w, c = time.perf_counter(), time.process_time()
-            s = pipeline.run_pipeline(cfg, out, resume=True, progress=None)
-            w, c = time.perf_counter() - w, time.process_time() - c
+            out.parent.mkdir(parents=True, exist_ok=True)
+            toml = out.parent / f"{case}_R{r:g}.toml"
+            toml.write_text(_toml(cfg))
+            # one process per row: a long-lived process that compiles every row's programs
+            # failed in its 6th row: "LLVM compilation error: Cannot allocate memory" with 20 GB
+            # free (likely its count of memory maps, vm.max_map_count 65 530)
+            w, c0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
+            subprocess.run([sys.executable, "-m", "jaxmorph.cli", "run", case, "--quick", "-c",
+                            str(toml), "-o", str(out), "--resume", "--quiet"], check=True,
+                           stdout=subprocess.DEVNULL)
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            w, c = time.perf_counter() - w, (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
+            s = json.loads((out / "summary.json").read_text())
+            load = s["config"]["design"]["load"]["pressure_kpa"]
             rows = s["pattern_candidates"]
             per = [x["rms_over_length"] for x in rows]
             ok = [v for v in per if v is not None]
             kept = next(x for x in rows if x["chosen"])
             d, m = s["design"], s.get("matched", {})
-            print(f"| {case} | {r:g} | {cfg.problem.load['pressure_kpa']:.3g} | "
+            print(f"| {case} | {r:g} | {load:.3g} | "
                   f"{d['bend_angle_deg']:.1f}°, {d['centreline_rms_error_mm']:.2f} mm | "
                   + ", ".join("—" if v is None else f"{100 * v:.2f} %" for v in per) + " | "
                   + (f"{100 * statistics.mean(ok):.2f} ± {100 * statistics.stdev(ok):.2f} %"

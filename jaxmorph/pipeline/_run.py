@@ -83,7 +83,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
     **Returns:** the run summary (also `summary.json`): per stage its hash, whether it was
     skipped, seconds, and the headline numbers.
     """
-    from .. import design, io, refine, turing, verify
+    from .. import design, io, refine, turing
 
     t0 = time.perf_counter()
     out = Path(out_dir)
