@@ -128,7 +128,7 @@ def test_large_strains_equal_the_tractions_where_full_newton_steps_diverge(eps):
     pair, half stiff) the damped jump solve equalises the phases' tractions across the stripes
     to round-off, with finite stresses; plain full Newton steps from the iso-strain state
     (the undamped solve) diverge or stall there at the first two strains."""
-    from jaxmorph.verify._laminate import _mismatch
+    from jaxmorph.shell._laminate import _mismatch
 
     law = verify.StripeLaminate.of()
     e = jnp.asarray(eps)

@@ -67,18 +67,16 @@ class DesignSetup(eqx.Module):
 def shell_law(material: dict) -> shell.AbstractShellMaterial:
     """The shell law of a `[material]` table: `law = "composite"` the SVK fibre composite
     (`materials.rule_of_mixtures(Ef, Em, Vf, nu)`); `"print-laminate"` the printed stripes as
-    one law (`verify.StripeLaminate`: the S7 stiff phase and the S7 soft phase, or one `ratio`
+    one law (`shell.StripeLaminate`: the S7 stiff phase and the S7 soft phase, or one `ratio`
     times softer, at stiff area `fraction`), so that the design sees the print's large-strain
     response."""
     mp = material
     if mp.get("law", "composite") == "composite":
         return shell.StVenantKirchhoff(materials.rule_of_mixtures(mp["Ef"], mp["Em"], mp["Vf"],
                                                                   mp["nu"]))
-    from ..verify import StripeLaminate, modulus_ratio_materials  # the print's phases
-
     stiff, soft = (materials.STIFF, materials.SOFT) if mp.get("ratio") is None else \
-        modulus_ratio_materials(mp["ratio"])
-    return StripeLaminate.of(stiff, soft, float(mp.get("fraction", 0.5)))
+        shell.modulus_ratio_materials(mp["ratio"])
+    return shell.StripeLaminate.of(stiff, soft, float(mp.get("fraction", 0.5)))
 
 
 def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from ..materials import SOFT, STIFF, NeoHookean
 from ..turing import element_fraction_above
 from ..turing import level_for_fraction
-from ..verify import NeoHookeanShell
+from ..shell import NeoHookeanShell
 
 
 def area_level(Ue, areas, fraction=0.5):

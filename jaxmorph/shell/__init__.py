@@ -30,6 +30,12 @@ hand-written adjoint (`jaxmorph.sensitivity`) and verify's volume control.
 Volume and arc-length control of a closed shell's inflation (the pressure one more unknown):
 `VolumeProblem`, `ArcLengthProblem` (`newton` problems), `cavity_volume`, `volume_gradient`.
 
+Laws (`AbstractShellMaterial`: the lamina stress and tangent of the Green–Lagrange strain):
+`StVenantKirchhoff` (the design's fibre composite), `NeoHookeanShell` (seed S7, plane stress by
+a local solve of the thickness stretch; `two_phase(phase)` per element, the print), and
+`StripeLaminate` (the print's two Neo-Hookean phases as a fine laminate of stripes along the
+orientation, for print-aware designs). `jaxmorph.verify` re-exports the print's laws.
+
 Units: mm, N, MPa (pressure in MPa; 1 kPa = 1e-3 MPa).
 """
 
@@ -39,6 +45,8 @@ from ._control import (ArcLengthProblem, VolumeProblem, cavity_volume, volume_gr
                        with_pressure)
 from ._mitc3plus import element_energy_gradient_hessian_plus, element_strain_energy_plus
 from ._materials import AbstractShellMaterial, StVenantKirchhoff, shell_strain_vector, shell_voigt_to_lamina
+from ._neohookean import NeoHookeanShell, modulus_ratio_materials, two_phase
+from ._laminate import StripeLaminate, stripe_rotation
 from ._model import (
     DOF_NAMES,
     BoundaryCondition,
@@ -94,5 +102,6 @@ __all__ = [
     "solve", "director_derivatives", "rotate_director", "rotate_triad", "rotation_matrix",
     "GAUSS_W", "QP_H", "QP_RS", "QP_Z", "free_residual", "round_off_floor",
     "rotation_step_scale", "VolumeProblem", "ArcLengthProblem", "cavity_volume",
-    "volume_gradient", "with_pressure", "native_status",
+    "volume_gradient", "with_pressure", "native_status", "NeoHookeanShell", "two_phase",
+    "modulus_ratio_materials", "StripeLaminate", "stripe_rotation",
 ]

@@ -88,7 +88,7 @@ inline void director(const double* tri, double al, double be, double* d, double 
 }
 
 // Gradient g (6) and Hessian H (6, 6) of the Neo-Hookean energy in z = (C11, C22, C12, C13,
-// C23, C33) (shear already scaled by sqrt(k)): `_energy_derivatives` of verify/_material.py.
+// C23, C33) (shear already scaled by sqrt(k)): `_energy_derivatives` of shell/_neohookean.py.
 inline void nh_derivatives(double C10, double D1, const double* z, double* g, double H[6][6]) {
   const double a11 = z[0], a22 = z[1], a12 = z[2], a13 = z[3], a23 = z[4], c = z[5];
   const double J2 = (a22 * c - a23 * a23) * a11 - a12 * (a12 * c - a23 * a13) +
@@ -163,7 +163,7 @@ inline void nh_law(double C10, double D1, double sk, int64_t steps, const double
 }
 
 // The fine laminate of two Neo-Hookean phases on the stripe axes (`StripeLaminate`,
-// verify/_laminate.py): at rotated strain e = T eps the phases share E_tt, g_t3 and jump by
+// shell/_laminate.py): at rotated strain e = T eps the phases share E_tt, g_t3 and jump by
 // delta in J = (E_nn, g_tn, g_n3) (e_s = e + (1 - phi) P delta, e_f = e - phi P delta); delta
 // equalises the phases' J tractions by the JAX law's damped Newton steps from 0 (`_solve_jump`:
 // each step halved until |r| falls with finite phases; stop once the step is round-off or no

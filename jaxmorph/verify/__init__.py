@@ -4,6 +4,8 @@ The thresholded Turing pattern (stiff / soft phases, no fibres any more) is mode
 compressible Neo-Hookean shells and inflated again; its bend angle and shape are compared with
 the orientation design's.
 
+The print's shell laws are defined with the other laws in `jaxmorph.shell` and re-exported here:
+
 - `NeoHookeanShell`: the S7 law in the MITC3 shell, plane stress by a local (differentiable)
   solve of the thickness stretch; `two_phase(phase)` per element; `modulus_ratio_materials`.
 - `StripeLaminate`: the printed stripes as one homogeneous law (a fine laminate of the two
@@ -31,8 +33,9 @@ from ._pipeline import (BEND_RULE_MIN_DEG, SHAPE_RISE, DesignShape, InflationSto
                         ShapeStop, default_pressure_kpa, design_shapes, inflate_pattern, matched_load,
                         pattern_design, read_design_shape, read_pattern, refine_pattern,
                         verify_pattern)
-from ._laminate import StripeLaminate, stripe_rotation
-from ._material import NeoHookeanShell, modulus_ratio_materials, two_phase
+# the print's laws live with the other shell laws (`jaxmorph.shell`); verify is their home API
+from ..shell import (NeoHookeanShell, StripeLaminate, modulus_ratio_materials, stripe_rotation,
+                     two_phase)
 
 __all__ = ["NeoHookeanShell", "two_phase", "modulus_ratio_materials", "StripeLaminate",
            "stripe_rotation", "VolumePath",

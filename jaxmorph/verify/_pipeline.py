@@ -43,8 +43,7 @@ from ..io import atomic_path, check_output_dir, load_bundle, save_figure, write_
 from ..mesh import TriMesh, triangle_areas, unique_edges
 from ._control import inflate_volume
 from ._match import design_on_print
-from ._laminate import StripeLaminate
-from ._material import two_phase
+from ..shell import StripeLaminate, two_phase
 
 PATTERN_FILE = "pattern.npz"
 

@@ -39,9 +39,9 @@ import jax.numpy as jnp
 
 from .._checks import check_range
 from ..materials import SOFT, STIFF, NeoHookean
-from ..shell import AbstractShellMaterial, shell_strain_vector, shell_voigt_to_lamina
+from ._materials import AbstractShellMaterial, shell_strain_vector, shell_voigt_to_lamina
 
-from ._material import NeoHookeanShell
+from ._neohookean import NeoHookeanShell
 
 _JUMP = jnp.array([1, 2, 4])  # E_nn, γ_tn, γ_n3 of (E_tt, E_nn, γ_tn, γ_t3, γ_n3)
 _HALVINGS = 20  # step halvings tried per damped Newton step of the jump

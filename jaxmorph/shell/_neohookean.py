@@ -21,7 +21,7 @@ import numpy as np
 
 from .._checks import check_positive, check_range
 from ..materials import SOFT, STIFF, NeoHookean
-from ..shell import AbstractShellMaterial
+from ._materials import AbstractShellMaterial
 
 
 def _energy_c(C10, D1, a11, a22, a12, a13, a23, c):
