@@ -89,7 +89,7 @@ FILE_SECONDS = {
     "test_design.py": 193, "test_sensitivity.py": 138, "test_refine.py": 150,
     "test_element.py": 85, "test_native_element.py": 60, "test_mitc3plus_validation.py": 70, "test_mitc3plus.py": 67,
     "test_verify.py": 78, "test_bad_input.py": 59, "test_shell_validation.py": 56,
-    "test_run.py": 55, "test_notebooks.py": 54, "test_sweep.py": 53, "test_turing_model.py": 50,
+    "test_run.py": 85, "test_notebooks.py": 54, "test_sweep.py": 53, "test_turing_model.py": 50,
     "test_shell.py": 48, "test_turing_pattern.py": 45, "test_optim_driver.py": 43,
     "test_newton.py": 37, "test_laminate.py": 40, "test_match.py": 36, "test_mma.py": 26,
     "test_turing_cli.py": 24,

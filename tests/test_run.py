@@ -246,6 +246,9 @@ def test_print_moduli_example_config_is_the_laminate_of_the_print():
     assert {k: c.problem.material[k] for k in lam} == pytest.approx(lam, rel=1e-15)
     assert c.problem.load == {"pressure_kpa": 6.0, "thickness": 1.0}
     assert c.pattern["refine"] == 2 and c.verify["refine"] == 1
+    # both keep the closest print of four pattern candidates
+    assert c.pattern["candidates"] == 4
+    assert pipeline.load_config("s-shape", ex).pattern["candidates"] == 4
 
 
 def test_pattern_candidates_config_and_hashes():
@@ -260,6 +263,10 @@ def test_pattern_candidates_config_and_hashes():
     for bad in (0, -2, 1.5, "3"):
         with pytest.raises(ValueError, match="pattern.candidates"):
             pipeline.config_from_dict("c-shape", {"pattern": {"candidates": bad}})
+    # ranked by the matched print: refused where there is nothing to match, before any work
+    for case, extra in (("c-shape", {"verify": {"match": False}}), ("ring-saddle", {})):
+        with pytest.raises(ValueError, match=r"pattern.candidates > 1 .* \[verify\] match"):
+            pipeline.config_from_dict(case, {"pattern": {"candidates": 2}, **extra})
 
 
 def test_run_keeps_the_pattern_candidate_whose_print_is_closest(run_dir):

@@ -181,6 +181,11 @@ def config_from_dict(case: str, d: dict | None = None, quick: bool = False) -> R
     if vals["pattern"]["t_min"] > vals["pattern"]["t_max"]:
         raise ValueError(f"pattern.t_min ({vals['pattern']['t_min']}) must be <= pattern.t_max "
                          f"({vals['pattern']['t_max']})")
+    if vals["pattern"]["candidates"] > 1 and not (vals["verify"]["match"]
+                                                  and problem.geometry["kind"] == "tube"):
+        raise ValueError("pattern.candidates > 1 ranks the candidates by their print's distance "
+                         "from the design at the matched load: it needs a tube design and "
+                         "[verify] match = true")
     return RunConfig(case=case, quick=bool(quick), problem=problem, pattern=vals["pattern"],
                      verify=vals["verify"], refine=vals["refine"])
 
