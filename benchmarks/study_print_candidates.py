@@ -3,8 +3,8 @@ item 4: "print-vs-design RMS at the matched load for C and S at ratios 10, 20, 6
 
 Each row is one `jaxmorph run CASE --quick` of the design in the print's linear moduli
 (`materials.laminate_constants()` of the pair verify prints at ratio R,
-`verify.modulus_ratio_materials(R)`: the S7 stiff phase and one R times softer; 1 mm wall, the design load scaled by 60.26 / R from the example configs'), with `[pattern]
-candidates = N`: N Turing patterns of the one design (seeds 0 … N−1), each printed and compared
+`verify.modulus_ratio_materials(R)`: the S7 stiff phase and one R times softer; 1 mm wall, the
+design load scaled by 60.26 / R from the example configs'), with `[pattern] candidates = N`: N Turing patterns of the one design (seeds 0 … N−1), each printed and compared
 with the design at the matched load; the run keeps the closest. The table lists every seed's
 RMS / L, their mean and spread, and the kept one's.
 
@@ -12,8 +12,7 @@ RMS / L, their mean and spread, and the kept one's.
         [--candidates 4] [--out /tmp/print_candidates]
 
 Each row is its own `jaxmorph run` process, with `--resume`: a finished row is read back, not
-recomputed.
-Prints a Markdown table; one row takes 2–5 minutes on a 2-core box.
+recomputed. Prints a Markdown table; one row takes 2–5 minutes on a 2-core box.
 """
 
 import argparse

@@ -64,10 +64,14 @@ def choose_pattern(design_dir, out_dir, n: int, seed: int, make_pattern, verify_
                      "error": err})
         if progress is not None:
             r = rows[-1]
-            progress(f"candidate seed {s}: " + (r["error"] or (
-                f"print RMS {r['rms_mm']:.3g} mm at {r['load_kPa']:.3g} kPa"
-                f"{'' if r['reached'] else ' (match not reached)'}" if r["rms_mm"] is not None
-                else "no matched load")))
+            if r["error"]:
+                text = r["error"]
+            elif r["rms_mm"] is None:
+                text = "no matched load"
+            else:
+                text = (f"print RMS {r['rms_mm']:.3g} mm at {r['load_kPa']:.3g} kPa"
+                        + ("" if r["reached"] else " (match not reached)"))
+            progress(f"candidate seed {s}: {text}")
     best = min(summaries, key=lambda s: (_score(summaries[s]), s))
     if _score(summaries[best])[0] == 2:
         raise RuntimeError(f"none of the {n} pattern candidates (seeds {seed}–{seed + n - 1}) "
@@ -77,9 +81,9 @@ def choose_pattern(design_dir, out_dir, n: int, seed: int, make_pattern, verify_
     for r in rows:
         r["chosen"] = r["seed"] == best
     src = out / "candidates" / f"seed_{best}" / "pattern"
-    files = sorted(p for p in src.iterdir() if p.is_file())
-    # stats.json last: it marks the stage's output complete (pipeline.STAGE_FILES)
-    for f in sorted(files, key=lambda p: p.name == "stats.json"):
+    # stats.json last: the stage's summary file (pipeline.STAGE_FILES)
+    for f in sorted((p for p in src.iterdir() if p.is_file()),
+                    key=lambda p: (p.name == "stats.json", p.name)):
         shutil.copy2(f, out / f.name)
     table = {"chosen_seed": best, "candidates": rows}
     io.write_text(out / CANDIDATES_FILE, json.dumps(table, indent=2))
