@@ -81,6 +81,8 @@ def main():
     ap.add_argument("--no-pypde", action="store_true")
     ap.add_argument("--tubes", type=int, nargs="*", default=[64, 128, 200],
                     help="n_circ of the capped tubes (80 x 5 mm) of the second table (none: skip)")
+    ap.add_argument("--diagonals", nargs="+", default=["uniform", "alternate"],
+                    choices=["uniform", "alternate"], help="wall quad cuts of the tubes")
     args = ap.parse_args()
     warnings.filterwarnings("ignore")  # py-pde deprecation chatter
     model = T.TuringModel(length_unit=1.0)
@@ -195,42 +197,56 @@ def main():
     print("# load average at end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
+def interleaved_best(runs, reps):
+    """`{name: (best wall s, best CPU s)}` of the callables `runs`, called in turn `reps`
+    times."""
+    best = {k: (np.inf, np.inf) for k in runs}
+    for _ in range(reps):
+        for k, fn in runs.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            w, c = time.perf_counter() - t0, time.process_time() - c0
+            best[k] = (min(best[k][0], w), min(best[k][1], c))
+    return best
+
+
 def tube_table(args, model, D, best_of):
     """The same steps on what every design uses: a capped tube (`mesh.closed_tube(80, 5,
-    n_circ)`, fibres along the axis), the JAX mesh path and the compiled kernel, beside py-pde
-    on a doubly periodic n × n grid of about the same node count (py-pde has no surface
-    meshes; its 5-point stencil is cheaper per node than the tube's 6–7 neighbour P1 rows).
-    The torus of the first table is the hard case of the kernel's row order (reverse
-    Cuthill–McKee bandwidth 3n there, ≈ n_circ on a tube)."""
+    n_circ, diagonals=…)`, fibres along the axis; quads cut all one way, or checkerboard as
+    the c-shape case), the JAX mesh path and the compiled kernel, beside py-pde on a doubly
+    periodic n × n grid of about the same node count (py-pde has no surface meshes; its
+    5-point stencil is cheaper per node than the tube's 6–8 neighbour P1 rows). `contig` is
+    the fraction of the kernel's four-row blocks read without gathers; `band` its row order's
+    bandwidth."""
     from jaxmorph import mesh as M
 
     print("\n# capped tubes (80 x 5 mm, fibres along the axis) vs py-pde on a periodic grid of "
-          "about the same node count; steps/s, best of 3, CPU = process time")
-    print(f"{'n_circ':>6} {'nodes':>7} {'band':>5} {'levels':>6} {'jax mesh':>9} {'native':>8} "
+          "about the same node count; steps/s, best of 5 interleaved, CPU = process time")
+    print(f"{'cuts':>9} {'n_circ':>6} {'nodes':>7} {'band':>5} {'levels':>6} {'contig':>6} "
+          f"{'jax mesh':>9} {'native':>8} "
           f"{'pde grid':>8} {'py-pde':>7} {'| cpu:':>6} {'jax mesh':>9} {'native':>8} {'py-pde':>7} "
           f"{'nat/pde':>7} {'nat/jax':>7} {'max|dx| nat-jax':>15}")
     steps = args.steps
-    for nc in args.tubes:
-        m = M.closed_tube(80.0, 5.0, nc)
+    for diagonals, nc in [(d, nc) for d in args.diagonals for nc in args.tubes]:
+        m = M.closed_tube(80.0, 5.0, nc, diagonals=diagonals)
         op = T.surface_operator(m, jnp.tile(jnp.array([0.0, 0.0, 1.0]), (m.n_nodes, 1)), model)
         dt = T.stable_time_step(op, KIN)
         x0 = T.initial_state(m.n_nodes, KIN, seed=1, amplitude=0.05)
         f_jax = jax.jit(lambda x: jax.lax.scan(
             lambda y, _: (T.euler_step(y, op, KIN, dt), None), x, None, length=steps)[0])
-        f_jax(x0).block_until_ready()
-        u_jax, w_jax, c_jax = best_of(lambda: f_jax(x0).block_until_ready())
-        w_nat = c_nat = np.nan
+        u_jax = f_jax(x0).block_until_ready()
+        runs = {"jax": lambda: f_jax(x0).block_until_ready()}
         band = levels = 0
-        err = np.nan
+        contig = err = np.nan
         if T.native_status()[0]:
             blocked = T.prepare_explicit(op, KIN, dt)
             band, levels = blocked.bandwidth, blocked.levels
+            contig = blocked.contiguous_fraction
             f_nat = jax.jit(lambda x, b: T.explicit_steps(b, x, steps)[0])
-            f_nat(x0, blocked).block_until_ready()
-            u_nat, w_nat, c_nat = best_of(lambda: f_nat(x0, blocked).block_until_ready())
+            u_nat = f_nat(x0, blocked).block_until_ready()
+            runs["native"] = lambda: f_nat(x0, blocked).block_until_ready()
             err = float(jnp.abs(u_nat - u_jax).max())
         n = int(round(np.sqrt(m.n_nodes)))
-        w_pde = c_pde = np.nan
         if not args.no_pypde:
             L = n * 0.01
             gx0 = np.asarray(T.initial_state(n * n, KIN, seed=1, amplitude=0.05))
@@ -247,9 +263,15 @@ def tube_table(args, model, D, best_of):
                 state[1].data[...] = V0
                 step(state, 0.0, (steps - 0.5) * pdt)
 
-            _, w_pde, c_pde = best_of(pde_run)
+            runs["py-pde"] = pde_run
+        # Interleaved (jax, native, py-pde, jax, …): the box's speed drifts within minutes,
+        # so each ratio compares runs taken side by side.
+        t = interleaved_best(runs, reps=5)
+        (w_jax, c_jax), (w_nat, c_nat), (w_pde, c_pde) = (
+            t.get(k, (np.nan, np.nan)) for k in ("jax", "native", "py-pde"))
         rate = lambda t: steps / t
-        print(f"{nc:>6} {m.n_nodes:>7} {band:>5} {levels:>6} {rate(w_jax):>9.0f} {rate(w_nat):>8.0f} "
+        print(f"{diagonals:>9} {nc:>6} {m.n_nodes:>7} {band:>5} {levels:>6} {contig:>6.3f} "
+              f"{rate(w_jax):>9.0f} {rate(w_nat):>8.0f} "
               f"{f'{n}x{n}':>8} {rate(w_pde):>7.0f} {'|':>6} {rate(c_jax):>9.0f} "
               f"{rate(c_nat):>8.0f} {rate(c_pde):>7.0f} {c_pde / c_nat:>7.2f} "
               f"{c_jax / c_nat:>7.2f} {err:>15.1e}", flush=True)

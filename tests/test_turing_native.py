@@ -2,6 +2,7 @@
 the JAX steps they replace (`turing.euler_step`): same states to round-off on open, closed and
 periodic meshes, the same bits for any number of steps per sweep, and clear errors."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -37,6 +38,8 @@ CASES = {
     "open cylinder": lambda: mesh.open_cylinder(30.0, 6.0, 11),
     "hemisphere": lambda: mesh.hemisphere(8.0, 13),
     "odd periodic grid": lambda: turing.periodic_grid(7, 9, 7.0, 9.0),
+    # Long enough that intermediate levels live in windows (W = 512 < N): rows wrap around.
+    "windowed tube": lambda: mesh.closed_tube(120.0, 5.0, 16, caps="flat", diagonals="alternate"),
 }
 
 
@@ -56,17 +59,38 @@ def test_compiled_steps_equal_the_jax_steps(name):
 
 
 @needs_kernel
-def test_any_sweep_depth_and_any_chunking_give_the_same_bits():
-    """The wavefront computes each row of each step exactly once in the same arithmetic: 1, 3
-    and 8 steps per sweep, and 20 steps as 7 + 13, all give identical states."""
-    op, dt, x0 = _case(mesh.closed_tube(20.0, 5.0, 12, caps="flat"))
+@pytest.mark.parametrize("name", ["capped tube", "windowed tube"])
+def test_any_sweep_depth_and_any_chunking_give_the_same_bits(name):
+    """The wavefront computes each row of each step exactly once in the same arithmetic: 1, 3,
+    8 and 16 steps per sweep (whole arrays, or windows for the intermediate levels), and 20
+    steps as 7 + 13, all give identical states."""
+    op, dt, x0 = _case(CASES[name]())
     outs = [turing.explicit_steps(turing.prepare_explicit(op, KIN, dt, levels=lv), x0, 20)[0]
-            for lv in (1, 3, 8)]
+            for lv in (1, 3, 8, 16)]
     blocked = turing.prepare_explicit(op, KIN, dt, levels=3)
     x7 = turing.explicit_steps(blocked, x0, 7)[0]
     outs.append(turing.explicit_steps(blocked, x7, 13)[0])
     for o in outs[1:]:
         assert bool(jnp.all(o == outs[0]))
+
+
+def test_a_tube_wall_is_read_in_vector_loads_at_the_ring_bandwidth():
+    """`prepare` picks the row order: on a capped tube whose quads are all cut one way the
+    breadth-first rings from a pole (band n_circ + 1) with ≥ 90 % of the blocks read without
+    gathers; with checkerboard cuts the mesh's own ring order (band 2 n_circ − 1: a diagonal
+    across the seam), not reverse Cuthill–McKee, which scrambles the rings. The blocks that
+    gather are those on the seam (one of the nc/4 per ring) and on the caps."""
+    nc = 64
+    for diagonals, band in (("uniform", nc + 1), ("alternate", 2 * nc - 1)):
+        op, dt, _ = _case(mesh.closed_tube(80.0, 5.0, nc, diagonals=diagonals))
+        blocked = turing.prepare_explicit(op, KIN, dt)
+        assert blocked.bandwidth == band, diagonals
+        assert blocked.contiguous_fraction > 0.9, diagonals
+        rcm = turing.prepare_explicit(op, KIN, dt, order=op.order)
+        assert rcm.contiguous_fraction < blocked.contiguous_fraction - 0.1, diagonals
+    asc, desc = _native.level_orders(np.asarray(op.nbr))
+    for o in (asc, desc):
+        assert sorted(o.tolist()) == list(range(op.n_nodes))
 
 
 @needs_kernel
@@ -98,8 +122,10 @@ def test_bad_inputs_get_clear_errors():
     op, dt, x0 = _case(turing.periodic_grid(6, 6, 6.0, 6.0))
     with pytest.raises(ValueError, match="dt must be > 0"):
         turing.prepare_explicit(op, KIN, 0.0)
-    with pytest.raises(ValueError, match="levels must be 0 \\(auto\\) … 8"):
-        turing.prepare_explicit(op, KIN, dt, levels=9)
+    with pytest.raises(ValueError, match="levels must be 0 \\(auto\\) … 16"):
+        turing.prepare_explicit(op, KIN, dt, levels=17)
+    with pytest.raises(ValueError, match="order must be a permutation of the 36 nodes"):
+        turing.prepare_explicit(op, KIN, dt, order=np.zeros(36, int))
     with pytest.raises(ValueError, match="kernel must be one of"):
         turing.simulate(op, KIN, scheme="explicit", t_max=dt, kernel="fortran")
     if turing.native_status()[0]:
@@ -108,6 +134,14 @@ def test_bad_inputs_get_clear_errors():
             turing.explicit_steps(blocked, x0, 0)
         with pytest.raises(ValueError, match=r"x must have shape \(2, 36\)"):
             turing.explicit_steps(blocked, x0[:, :5], 3)
+        # A layout whose reads leave the band or the rows: refused, not misread.
+        far = eqx.tree_at(lambda b: b.gather_col, blocked,
+                          blocked.gather_col.at[0, 0, 0].set(1000))
+        with pytest.raises(Exception, match="a read lies outside the rows or beyond the band"):
+            turing.explicit_steps(far, x0, 3)[0].block_until_ready()
+        wild = eqx.tree_at(lambda b: b.gather_index, blocked, blocked.gather_index.at[0].set(99))
+        with pytest.raises(Exception, match="gather index out of range"):
+            turing.explicit_steps(wild, x0, 3)[0].block_until_ready()
 
 
 def test_without_the_kernel_auto_falls_back_and_native_says_why(monkeypatch):

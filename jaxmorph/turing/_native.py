@@ -1,12 +1,14 @@
 """Explicit reaction–diffusion steps on a surface mesh by a compiled CPU kernel (XLA FFI).
 
-`explicit_steps(op, kinetics, dt, x, steps)` takes `steps` forward-Euler steps of
-`euler_step` in `_native_rd.cc`: the rows renumbered by the operator's bandwidth-reducing
-`order` (`SurfaceOperator.order`, reverse Cuthill–McKee) and several steps per sweep over the
-rows (a wavefront whose working set stays in the L2 cache), so the operator is streamed from
-memory once per sweep rather than once per step (`benchmarks/README.md`, "A compiled
-reaction–diffusion step"). Same values as the JAX steps to round-off (the sum over a row's
-neighbour slots in the same order, the diffusion coefficients pre-scaled by −dt/m).
+`explicit_steps(blocked, x, steps)` takes `steps` forward-Euler steps of `euler_step` in
+`_native_rd.cc`, on an operator laid out once by `prepare`: rows in blocks of four (one 8-lane
+vector of (U, V)), in the row order — the operator's reverse Cuthill–McKee `order`, the mesh's
+own, or a breadth-first level order (`level_orders`) — that lets most blocks read each
+neighbour slot with one vector load at a narrow bandwidth, and several steps per sweep over the
+rows (a wavefront whose working set stays in cache), so the operator is streamed from memory
+once per sweep rather than once per step (`benchmarks/README.md`, "A compiled
+reaction–diffusion step", "Contiguous blocks"). Same values as the JAX steps to round-off (the
+same products, summed in another order).
 
 It is a custom call: it runs inside `jit` and `lax` loops (no derivative rule: the
 differentiated reaction–diffusion steps of `jaxmorph.refine` stay in JAX). Built on first use
@@ -52,29 +54,36 @@ def use_kernel(kernel: str, who: str) -> bool:
         _SOURCE, _SYMBOLS, "the compiled reaction–diffusion kernel (the JAX steps are used)")
 
 
-# Steps per sweep: the most (≤ 8) whose wavefront — levels · bandwidth + chunk rows, with their
-# operator data and one state row per level — fits this many bytes. Larger than the L2 (1 MiB
-# per core on the measured AMD EPYC): the operator rows, which every level re-reads, are
-# most of it and stay cached; measured best at 8 levels for bandwidths up to ~1 000
-# (`benchmarks/README.md`, "A compiled reaction–diffusion step").
+# Steps per sweep: the most (≤ 16) whose working set — the operator rows of the wavefront
+# (levels · bandwidth + chunk rows, which every level re-reads) and one state window per
+# intermediate level (`_window`) — fits this many bytes. Larger than the L2 (1 MiB per core
+# on the measured AMD EPYC): measured on 1e5-node tubes, 12–16 levels beat 8 even where the
+# wavefront spills the L2 (`benchmarks/README.md`, "Contiguous blocks").
 _L2_BUDGET = 4 * 1024 * 1024
 _CHUNK = 256
-MAX_LEVELS = 8
+MAX_LEVELS = 16
+BLOCK = 4  # rows per block of the kernel (`kW` in `_native_rd.cc`)
 
 
 class BlockedSteps(eqx.Module):
     """An operator, kinetics and step prepared for the compiled kernel (`prepare`).
 
-    **Fields** (N nodes, `Np` = N rounded up to even, J off-diagonal slots): `order` `(N,)`
-    int32 blocked row → node; `col` `(Np/2, J, 2)` int32 neighbour rows of each row pair;
-    `coef` `(Np/2, J, 4)` `−dt K_s[i, j]/m_i` (U, V of the pair's first row, then its second);
+    **Fields** (N nodes, `Np` = N rounded up to a multiple of 4, `Nb = Np/4` blocks of four
+    consecutive rows, J neighbour slots, `Ng` blocks that gather): `order` `(N,)` int32
+    blocked row → node; `base` `(Nb, J)` int32 the first row a contiguous block reads in each
+    slot (its lane l reads `base + l`: one vector load per slot); `gather_col` `(Ng, J, 4)`
+    int32 the row each lane reads, for the blocks whose rows do not share offsets;
+    `gather_index` `(Nb,)` int32 −1 for a contiguous block, else its row in `gather_col`;
+    `coef` `(Nb, J, 8)` `−dt K_s[i, j]/m_i` (U, V of the block's first row, second, …);
     `self_factor` `(Np, 2)` `1 − dt K_s[i, i]/m_i − dt d_s`; `kinetics` `(8,)`
     `(a_u, a_v, b_u, b_v, c_u, c_v, F_max, G_max)`; `dt` `()`; static `bandwidth` (largest
-    |row − neighbour row|), `levels` (steps per sweep), `chunk`.
+    |row − row read|), `levels` (steps per sweep), `chunk`.
     """
 
     order: jax.Array
-    col: jax.Array
+    base: jax.Array
+    gather_col: jax.Array
+    gather_index: jax.Array
     coef: jax.Array
     self_factor: jax.Array
     kinetics: jax.Array
@@ -83,13 +92,151 @@ class BlockedSteps(eqx.Module):
     levels: int = eqx.field(static=True)
     chunk: int = eqx.field(static=True, default=_CHUNK)
 
+    @property
+    def contiguous_fraction(self) -> float:
+        """The fraction of blocks read without gathers (host value)."""
+        return float(np.mean(np.asarray(self.gather_index) < 0))
 
-def prepare(op, kinetics: Kinetics, dt: float, levels: int = 0) -> BlockedSteps:
+
+def _blocks(nbr, vals, order):
+    """The kernel's block layout of the padded rows `nbr` `(K, N)` / `vals` `(2, K, N)` (the
+    off-diagonal coefficients, 0 on the diagonal slot) renumbered by `order` `(N,)`:
+    `(col (Nb, J, 4), coef (Nb, J, 4, 2), contiguous (Nb,) bool, inv (N,))`.
+
+    A block's four rows share slots where they can: the union of their neighbour offsets
+    (row read − row) is taken, and if it has at most J members (J = the largest neighbour
+    count) and every lane's read stays inside the rows, slot s reads rows `p0 + off_s + l`
+    for lanes l = 0 … 3 (coefficient 0 where that row is not lane l's neighbour, offset 0 with
+    coefficient 0 for unused slots). Otherwise each row keeps its own neighbours (padding: the
+    row itself, coefficient 0).
+    """
+    K, N = nbr.shape
+    Np = -(-N // BLOCK) * BLOCK
+    Nb = Np // BLOCK
+    inv = np.empty(N, np.int64)
+    inv[order] = np.arange(N)
+    is_self = nbr == np.arange(N)[None, :]
+    J = max(1, int((~is_self).sum(0).max()))
+    # Per-row neighbours, off-diagonal slots first (the row's own order), in blocked rows.
+    first = np.argsort(is_self, axis=0, kind="stable")[:J]
+    take = lambda a: np.take_along_axis(a, first, axis=0)
+    off = ~take(is_self)  # (J, N)
+    cols = np.where(off, take(nbr), np.arange(N)[None, :])
+    v = np.where(off[None], np.stack([take(vals[0]), take(vals[1])]), 0.0)  # (2, J, N)
+    rows = np.arange(Np)
+    col_r = np.tile(rows[:, None], (1, J))  # (Np, J); padding rows: themselves
+    coef_r = np.zeros((Np, J, 2))
+    col_r[inv] = inv[cols].T
+    coef_r[inv] = np.transpose(v, (2, 1, 0))
+    # Offsets of each block's 4J reads; the union of the nonzero ones, sorted.
+    offs = (col_r - rows[:, None]).reshape(Nb, BLOCK * J)
+    srt = np.sort(offs, axis=1)
+    new = (srt != 0) & np.concatenate([np.ones((Nb, 1), bool), srt[:, 1:] != srt[:, :-1]], 1)
+    count = new.sum(1)
+    p0 = BLOCK * np.arange(Nb)
+    lo = np.where(count > 0, srt[:, 0], 0)
+    hi = np.where(count > 0, srt[:, -1], 0)
+    contiguous = (count <= J) & (p0 + lo >= 0) & (p0 + hi + BLOCK - 1 < Np)
+    # Slot of each read in the union: rank of its value among the block's distinct offsets.
+    rank_sorted = np.cumsum(new, axis=1) - 1  # (Nb, 4J) slot of each sorted entry
+    pos = np.argsort(offs, axis=1, kind="stable")
+    slot = np.empty_like(rank_sorted)
+    np.put_along_axis(slot, pos, rank_sorted, axis=1)
+    slot = slot.reshape(Nb, BLOCK, J)
+    col = np.transpose(col_r.reshape(Nb, BLOCK, J), (0, 2, 1)).copy()  # (Nb, J, 4)
+    coef = np.transpose(coef_r.reshape(Nb, BLOCK, J, 2), (0, 2, 1, 3)).copy()  # (Nb, J, 4, 2)
+    c = np.flatnonzero(contiguous)
+    if c.size:
+        union = np.zeros((c.size, J), np.int64)  # unused slots: offset 0
+        o = offs[c].reshape(c.size, BLOCK, J)
+        nz = o != 0
+        b_i, l_i, j_i = np.nonzero(nz)
+        s_i = slot[c][nz]
+        union[b_i, s_i] = o[nz]
+        cc = np.zeros((c.size, J, BLOCK, 2))
+        cc[b_i, s_i, l_i] = coef_r.reshape(Nb, BLOCK, J, 2)[c][b_i, l_i, j_i]
+        col[c] = (p0[c, None, None] + union[:, :, None] + np.arange(BLOCK)[None, None, :])
+        coef[c] = cc
+    return col, coef, contiguous, inv
+
+
+# The row order's cost in the model that picks it: the fraction of blocks that gather plus the
+# bandwidth over this many rows. Measured at 1e5 nodes (a tube of 200 around, 8 levels): a
+# gathering block costs ≈ 3.5 ns per row and step more, each row of bandwidth ≈ 0.005 ns.
+_BAND_PER_GATHER = 700.0
+
+
+def _bfs_levels(nbr, start):
+    """Breadth-first level of every node from `start` (further components from their lowest
+    unvisited node, deeper levels)."""
+    K, N = nbr.shape
+    level = np.full(N, -1, np.int64)
+    depth = 0
+    while (level < 0).any():
+        s = start if level[start] < 0 else int(np.flatnonzero(level < 0)[0])
+        front = np.array([s])
+        level[s] = depth
+        while front.size:
+            depth += 1
+            nxt = np.unique(nbr[:, front])
+            nxt = nxt[level[nxt] < 0]
+            level[nxt] = depth
+            front = nxt
+    return level
+
+
+def level_orders(nbr) -> tuple[np.ndarray, np.ndarray]:
+    """Two orders `(N,)` of the padded-row graph `nbr` `(K, N)` by breadth-first level from a
+    pseudo-peripheral node (George–Liu: restart from the last level's least-connected node
+    while the depth grows), each level's nodes in increasing, then in decreasing mesh index:
+    a Cuthill–McKee band that keeps a structured mesh's own order inside its level sets (a
+    capped tube's rings, from a pole, either way round)."""
+    nbr = np.asarray(nbr, np.int64)
+    K, N = nbr.shape
+    degree = (nbr != np.arange(N)[None, :]).sum(0)
+    start = int(np.argmin(degree))
+    level = _bfs_levels(nbr, start)
+    for _ in range(8):
+        last = np.flatnonzero(level == level.max())
+        cand = int(last[np.argmin(degree[last])])
+        new = _bfs_levels(nbr, cand)
+        if new.max() <= level.max():
+            break
+        start, level = cand, new
+    idx = np.arange(N)
+    return np.lexsort((idx, level)), np.lexsort((-idx, level))
+
+
+def _window(bandwidth):
+    """Rows of an intermediate level's state window in the kernel (`W` in `_native_rd.cc`)."""
+    W = 4
+    while W < 2 * bandwidth + _CHUNK + 8:
+        W *= 2
+    return W
+
+
+def _levels_for(bandwidth, J, Np):
+    W = min(_window(bandwidth), Np)
+    for t in range(MAX_LEVELS, 0, -1):
+        rows = min(Np, t * bandwidth + _CHUNK)
+        if rows * (J * 20 + 16) + (t - 1) * W * 16 <= _L2_BUDGET or rows == Np and t == MAX_LEVELS:
+            return t
+    return 1
+
+
+def prepare(op, kinetics: Kinetics, dt: float, levels: int = 0, order=None) -> BlockedSteps:
     """`BlockedSteps` for `explicit_steps`, on the host (NumPy), once per operator and step.
 
-    **Arguments:** `op` a concrete `SurfaceOperator` (its `order`, else the mesh's order);
-    `kinetics` concrete `Kinetics`; `dt` the step (model time, > 0); `levels` steps per sweep
-    (0: the largest ≤ 8 whose wavefront fits `_L2_BUDGET`; every choice gives the same bits).
+    The row order is the operator's bandwidth-reducing `order` or the mesh's own, whichever
+    lets more blocks of four rows read their neighbours without gathers at no fewer steps per
+    sweep (a structured wall — a tube's rings — keeps its stencil shape in the mesh's order;
+    reverse Cuthill–McKee scrambles it; on a periodic grid the mesh's order has a band as wide
+    as the grid and is not taken).
+
+    **Arguments:** `op` a concrete `SurfaceOperator`; `kinetics` concrete `Kinetics`; `dt` the
+    step (model time, > 0); `levels` steps per sweep (0: the largest ≤ 16 whose wavefront fits
+    `_L2_BUDGET`; every choice gives the same bits); `order` `(N,)` a row order to use instead
+    (a permutation of the nodes; None: chosen as above).
     """
     if not float(dt) > 0:
         raise ValueError(f"prepare: dt must be > 0, got {dt!r}")
@@ -100,41 +247,48 @@ def prepare(op, kinetics: Kinetics, dt: float, levels: int = 0) -> BlockedSteps:
     stiff = np.asarray(op.stiff, np.float64)
     mass = np.asarray(op.mass, np.float64)
     K, N = nbr.shape
-    order = np.arange(N) if op.order is None else np.asarray(op.order, np.int64)
-    inv = np.empty(N, np.int64)
-    inv[order] = np.arange(N)
     is_self = nbr == np.arange(N)[None, :]
     diag = np.where(is_self[None], stiff, 0.0).sum(1)  # (2, N)
-    J = max(1, int((~is_self).sum(0).max()))
-    first = np.argsort(is_self, axis=0, kind="stable")[:J]  # off-diagonal slots first
-    take = lambda a: np.take_along_axis(a, first, axis=0)
-    off = ~take(is_self)  # (J, N)
-    cols = np.where(off, take(nbr), np.arange(N)[None, :])  # padding: the row itself
-    vals = np.where(off[None], np.stack([take(stiff[0]), take(stiff[1])]), 0.0)  # (2, J, N)
+    vals = np.where(is_self[None], 0.0, -dt * stiff / mass)
+    if order is not None:
+        order = np.asarray(order, np.int64)
+        if order.shape != (N,) or not np.array_equal(np.sort(order), np.arange(N)):
+            raise ValueError(f"prepare: order must be a permutation of the {N} nodes")
+        candidates = [order]
+    else:
+        candidates = [np.arange(N)]
+        if op.order is not None:
+            rcm = np.asarray(op.order, np.int64)
+            candidates = [rcm, np.arange(N), *level_orders(nbr)]
+    best = None
+    for order in candidates:
+        col, coef, contiguous, inv = _blocks(nbr, vals, order)
+        band = int(np.abs(col - (BLOCK * np.arange(col.shape[0]))[:, None, None]
+                          - np.arange(BLOCK)[None, None, :]).max())
+        cost = (1.0 - contiguous.mean()) + band / _BAND_PER_GATHER
+        if best is None or cost < best[0]:
+            best = cost, (order, col, coef, contiguous, inv, band)
+    order, col, coef, contiguous, inv, bandwidth = best[1]
+    Nb, J = col.shape[:2]
+    Np = Nb * BLOCK
+    gather = np.flatnonzero(~contiguous)
+    gather_index = np.full(Nb, -1, np.int64)
+    gather_index[gather] = np.arange(gather.size)
     d = np.array([float(kinetics.d_u), float(kinetics.d_v)])
-    Np = N + (N & 1)
-    col_b = np.tile(np.arange(Np)[:, None], (1, J))  # blocked rows; padding row: itself
-    coef_b = np.zeros((Np, J, 2))
     self_b = np.zeros((Np, 2))
-    col_b[inv] = inv[cols].T
-    coef_b[inv] = np.transpose(-dt * vals / mass, (2, 1, 0))
     self_b[inv] = (1.0 - dt * diag / mass - dt * d[:, None]).T
-    bandwidth = int(np.abs(col_b - np.arange(Np)[:, None]).max())
     if levels == 0:
-        levels = 1
-        for t in range(MAX_LEVELS, 0, -1):
-            rows = min(Np, t * bandwidth + _CHUNK)
-            if rows * (J * 20 + 16 + 16 * (t + 1)) <= _L2_BUDGET or rows == Np and t == MAX_LEVELS:
-                levels = t
-                break
+        levels = _levels_for(bandwidth, J, Np)
     k = kinetics
     kin = np.array([k.a_u, k.a_v, k.b_u, k.b_v, k.c_u, k.c_v, k.F_max, k.G_max], np.float64)
-    pairs = lambda a: np.swapaxes(a.reshape((Np // 2, 2) + a.shape[1:]), 1, 2)
     return BlockedSteps(order=jnp.asarray(order, jnp.int32),
-                        col=jnp.asarray(pairs(col_b), jnp.int32),
-                        coef=jnp.asarray(pairs(coef_b).reshape(Np // 2, J, 4)),
-                        self_factor=jnp.asarray(self_b), kinetics=jnp.asarray(kin),
-                        dt=jnp.asarray(dt, jnp.float64), bandwidth=bandwidth, levels=int(levels))
+                        base=jnp.asarray(col[:, :, 0], jnp.int32),
+                        gather_col=jnp.asarray(col[gather], jnp.int32),
+                        gather_index=jnp.asarray(gather_index, jnp.int32),
+                        coef=jnp.asarray(coef.reshape(Nb, J, 2 * BLOCK)),
+                        self_factor=jnp.asarray(self_b),
+                        kinetics=jnp.asarray(kin), dt=jnp.asarray(dt, jnp.float64),
+                        bandwidth=bandwidth, levels=int(levels))
 
 
 def explicit_steps(blocked: BlockedSteps, x, steps: int):
@@ -154,8 +308,8 @@ def explicit_steps(blocked: BlockedSteps, x, steps: int):
         raise ValueError(f"explicit_steps: x must have shape (2, {N}), got {x.shape}")
     shape = jax.ShapeDtypeStruct((2, N), jnp.float64)
     call = jax.ffi.ffi_call(_TARGET, (shape, shape), vmap_method="sequential")
-    return call(x, blocked.order, blocked.col, blocked.coef, blocked.self_factor,
-                blocked.kinetics, blocked.dt, steps=np.int64(steps),
+    return call(x, blocked.order, blocked.base, blocked.gather_col, blocked.gather_index,
+                blocked.coef, blocked.self_factor, blocked.kinetics, blocked.dt, steps=np.int64(steps),
                 levels=np.int64(blocked.levels), bandwidth=np.int64(blocked.bandwidth),
                 chunk=np.int64(blocked.chunk))
 
