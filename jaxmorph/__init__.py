@@ -26,7 +26,8 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 from . import io, materials, mesh, testing, units  # noqa: E402
 
 # The later stages import on first use (`jaxmorph.shell`, ...), keeping `import jaxmorph` light.
-_LAZY = ("linalg", "newton", "shell", "sensitivity", "tube", "optim", "design", "turing", "verify", "refine", "cli")
+_LAZY = ("linalg", "newton", "shell", "sensitivity", "tube", "optim", "design", "turing", "verify",
+         "refine", "sweep", "export", "pipeline", "native", "compilation_cache", "cli")
 
 
 def __getattr__(name):

@@ -91,3 +91,16 @@ def test_cache_directory_resolution(tmp_path, monkeypatch):
         cc.enable(blocker / "sub")
     args = build_parser().parse_args(["--no-cache", "mesh", "tube", "-o", "t.vtu"])
     assert args.no_cache and args.cache_dir is None
+
+
+def test_every_module_the_readme_names_is_an_attribute_of_the_package():
+    """`jaxmorph.compilation_cache.enable()` as the README writes it (no import of the
+    submodule first) in a fresh process, and every public module by attribute."""
+    code = ("import jaxmorph\n"
+            "assert callable(jaxmorph.compilation_cache.enable)\n"
+            "for name in jaxmorph.__all__:\n"
+            "    getattr(jaxmorph, name)\n"
+            "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

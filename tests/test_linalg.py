@@ -295,3 +295,23 @@ def test_pardiso_symmetric_ldlt_path(shift):
     assert {f[1] for f in nonsym.store._facts.values()} == {11}
     with pytest.raises(ValueError, match="symmetric must be"):
         la.make_solver(pattern, "pardiso", symmetric="yes")
+
+
+def test_mkl_is_named_for_pypardiso_without_its_recursive_search(monkeypatch):
+    """pypardiso globs `sys.prefix` recursively for MKL on every solver it makes unless
+    `PYPARDISO_MKL_RT` names the library; `_name_mkl_library` finds it where the `mkl` wheel
+    puts it and names it before the first solver."""
+    from jaxmorph.linalg import _host
+
+    if not _host.pardiso_available():
+        pytest.skip("no MKL PARDISO here")
+    monkeypatch.delenv("PYPARDISO_MKL_RT", raising=False)
+    _host._name_mkl_library.cache_clear()
+    try:
+        _host._name_mkl_library()
+        import os
+
+        path = os.environ.get("PYPARDISO_MKL_RT")
+        assert path and os.path.isfile(path) and "mkl_rt" in os.path.basename(path)
+    finally:
+        _host._name_mkl_library.cache_clear()

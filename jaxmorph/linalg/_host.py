@@ -240,11 +240,36 @@ class SuperLU(_HostSolver):
 # PARDISO ---------------------------------------------------------------------------------
 
 @functools.cache
+def _name_mkl_library() -> None:
+    """Point pypardiso at MKL's runtime library before its first solver is made.
+
+    pypardiso looks for `mkl_rt` with a recursive glob over `sys.prefix` on every construction
+    unless `PYPARDISO_MKL_RT` names it (0.3–0.4 s each: a third of the README example's cached
+    run). The `mkl` wheel puts it in `sys.prefix/lib` (or the user base's): look there, not
+    below; if it is elsewhere pypardiso's own search still runs, once (`_PardisoEngine._new`
+    then names what it found).
+    """
+    import glob
+    import os
+    import site
+    import sys
+
+    if "PYPARDISO_MKL_RT" in os.environ:
+        return
+    for root in (sys.prefix, site.USER_BASE):
+        found = sorted(glob.glob(f"{root}/lib/*mkl_rt*"), key=len)
+        if found:
+            os.environ["PYPARDISO_MKL_RT"] = found[0]
+            return
+
+
+@functools.cache
 def pardiso_available() -> bool:
     """Whether MKL PARDISO can be loaded (through the `pypardiso` package; probed once)."""
     try:
         import pypardiso  # noqa: F401
 
+        _name_mkl_library()
         pypardiso.PyPardisoSolver()
     except Exception:
         return False
@@ -300,10 +325,10 @@ class _PardisoEngine:
 
         import pypardiso
 
+        _name_mkl_library()
         s = pypardiso.PyPardisoSolver(mtype=mtype)
-        # pypardiso looks for MKL with a recursive glob over sys.prefix on every construction
-        # (0.4 s each, 2 s of the quick design's CPU) unless PYPARDISO_MKL_RT names the library:
-        # name the one it found, once, for the rest of the process.
+        # Where `_name_mkl_library` did not find it, name what pypardiso's own (recursive, 0.4 s)
+        # search found, once, for the rest of the process.
         name = getattr(s.libmkl, "_name", None)
         if name and os.path.isabs(name) and "PYPARDISO_MKL_RT" not in os.environ:
             os.environ["PYPARDISO_MKL_RT"] = name
