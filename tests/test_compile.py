@@ -9,6 +9,7 @@ import sys
 import textwrap
 
 import jax
+import jax.numpy as jnp
 import pytest
 
 from jaxmorph import design
@@ -104,3 +105,25 @@ def test_every_module_the_readme_names_is_an_attribute_of_the_package():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_long_runs_clear_the_compiled_programs_near_the_memory_map_limit(monkeypatch):
+    """Every compiled CPU program holds memory maps; past `vm.max_map_count` LLVM fails with
+    "Cannot allocate memory". `relieve` clears JAX's caches above half the limit (here a
+    limit just above what this process holds), and the maps are given back."""
+    from jaxmorph import _jit_memory as jm
+
+    if jm.map_count() is None or jm.map_limit() is None:
+        pytest.skip("no /proc maps here")
+    n0 = jm.map_count()
+    assert not jm.relieve()  # far below the real limit: nothing happens
+    monkeypatch.setattr(jm, "map_limit", lambda: 2 * (n0 + 30))
+    fns = [jax.jit(lambda x, k=k: x * k + k) for k in range(40)]
+    for k, f in enumerate(fns):
+        f(jnp.ones(k + 1)).block_until_ready()
+    del fns
+    held = jm.map_count()
+    assert held > n0 + 30  # ≈ 3 maps per compiled program
+    lines = []
+    assert jm.relieve(lines.append)
+    assert jm.map_count() < held - 40 and "memory maps" in lines[0]

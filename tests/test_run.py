@@ -176,7 +176,11 @@ def test_run_outputs_and_report(run_dir):
     assert f"{s['design']['objective']:.4g}" in report
 
 
-def test_resume_skips_finished_and_reruns_changed(run_dir, capsys):
+def test_resume_skips_finished_and_reruns_changed(run_dir, capsys, monkeypatch):
+    from jaxmorph import _jit_memory
+
+    relieved = []  # every stage that runs first keeps the process under the map limit
+    monkeypatch.setattr(_jit_memory, "relieve", lambda progress=None: relieved.append(1))
     out = run_dir / "out"
     before = {st: (out / st / pipeline.STAGE_FILES[st]).stat().st_mtime_ns
               for st in pipeline.STAGES}
@@ -193,6 +197,7 @@ def test_resume_skips_finished_and_reruns_changed(run_dir, capsys):
     assert main(["run", "c-shape", "-c", str(cfg2), "-o", str(out), "--resume", "--quiet"]) == 0
     s2 = json.loads((out / "summary.json").read_text())
     assert [s2["stages"][st]["skipped"] for st in pipeline.STAGES] == [True, True, False]
+    assert len(relieved) == 1  # the verify stage only
     vs = json.loads((out / "verify" / "summary.json").read_text())
     assert "design_final_bend_angle_deg" not in vs
     # the rerun stage directory holds this config's outputs only (no stale shapes)

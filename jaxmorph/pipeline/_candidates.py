@@ -18,6 +18,8 @@ import math
 import shutil
 from pathlib import Path
 
+from .. import _jit_memory
+
 CANDIDATES_FILE = "candidates.json"
 
 
@@ -50,6 +52,7 @@ def choose_pattern(design_dir, out_dir, n: int, seed: int, make_pattern, verify_
     rows, summaries = [], {}
     for s in range(int(seed), int(seed) + int(n)):
         base = out / "candidates" / f"seed_{s}"
+        _jit_memory.relieve(progress)  # each candidate compiles its own print's programs
         make_pattern(design_dir, base / "pattern", s)
         try:
             summaries[s] = verify_pattern(base / "pattern", base / "verify")

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 
+from .. import _jit_memory
 from ._candidates import CANDIDATES_FILE, choose_pattern
 from ._config import RunConfig, print_refine_levels
 
@@ -102,6 +103,9 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
             seconds[stage] = json.loads((out / stage / "stage.json").read_text()).get("seconds")
             continue
         upstream_rerun = True
+        # A long-lived process (a notebook running pipeline after pipeline) stays under the
+        # kernel's memory-map limit: every compiled program holds maps (`_jit_memory`).
+        _jit_memory.relieve(lambda text: _say(progress, f"[run] {text}"))
         _say(progress, f"[run] {stage} ...")
         ts = time.perf_counter()
         d = out / stage
