@@ -86,11 +86,26 @@ def test_a_tube_wall_is_read_in_vector_loads_at_the_ring_bandwidth():
         blocked = turing.prepare_explicit(op, KIN, dt)
         assert blocked.bandwidth == band, diagonals
         assert blocked.contiguous_fraction > 0.9, diagonals
-        rcm = turing.prepare_explicit(op, KIN, dt, order=op.order)
+        rcm = turing.prepare_explicit(op, KIN, dt, order=_native.bandwidth_order(op.nbr))
         assert rcm.contiguous_fraction < blocked.contiguous_fraction - 0.1, diagonals
     asc, desc = _native.level_orders(np.asarray(op.nbr))
     for o in (asc, desc):
         assert sorted(o.tolist()) == list(range(op.n_nodes))
+
+
+def test_a_subdivided_tube_keeps_its_rings_by_surface_coordinates():
+    """Midpoint subdivision (the pattern stage's refine) appends its new nodes: the mesh's own
+    order and the level orders lose the rings, reverse Cuthill–McKee keeps half; ordering by
+    (u, v) finds them again (measured on the quick c-shape's pattern mesh: 81 % against RCM's
+    50 %, at half its band)."""
+    m = mesh.closed_tube(40.0, 5.0, 24, diagonals="alternate")
+    fine, _ = turing.subdivide(m, np.tile([0.0, 0.0, 1.0], (m.n_nodes, 1)))
+    op, dt, _ = _case(fine)
+    chosen = turing.prepare_explicit(op, KIN, dt)
+    rcm = turing.prepare_explicit(op, KIN, dt, order=_native.bandwidth_order(op.nbr))
+    assert chosen.contiguous_fraction > 0.7
+    assert chosen.contiguous_fraction > rcm.contiguous_fraction + 0.2
+    assert chosen.bandwidth < rcm.bandwidth
 
 
 @needs_kernel

@@ -215,6 +215,41 @@ def _window(bandwidth):
     return W
 
 
+def _band(col):
+    """Largest |row read − row| of a block layout `col` `(Nb, J, 4)`."""
+    rows = BLOCK * np.arange(col.shape[0])[:, None, None] + np.arange(BLOCK)[None, None, :]
+    return int(np.abs(col - rows).max())
+
+
+def candidate_orders(nbr, uv=None) -> list[np.ndarray]:
+    """Row orders worth trying for the kernel on the padded-row graph `nbr` `(K, N)`: reverse
+    Cuthill–McKee, the mesh's own, the two breadth-first level orders (`level_orders`) and,
+    given surface coordinates `uv` `(N, 2)`, lexicographic in (u, v) — a tube's rings in
+    order even after midpoint subdivision has appended its new nodes."""
+    nbr = np.asarray(nbr)
+    out = [bandwidth_order(nbr).astype(np.int64), np.arange(nbr.shape[1]), *level_orders(nbr)]
+    if uv is not None:
+        uv = np.asarray(uv, np.float64)
+        scale = max(float(np.ptp(uv[:, 0])), 1.0)
+        out.append(np.lexsort((uv[:, 1], np.round(uv[:, 0] / scale, 9))))
+    return out
+
+
+def choose_order(nbr, candidates) -> np.ndarray:
+    """The order of `candidates` (permutations `(N,)`) of least modelled cost for the kernel —
+    the fraction of four-row blocks that gather plus the bandwidth over `_BAND_PER_GATHER` — on
+    the padded-row graph `nbr` `(K, N)` (host arrays)."""
+    nbr = np.asarray(nbr, np.int64)
+    zero = np.zeros((2,) + nbr.shape)
+    best = None
+    for order in candidates:
+        col, _, contiguous, _ = _blocks(nbr, zero, np.asarray(order, np.int64))
+        cost = (1.0 - contiguous.mean()) + _band(col) / _BAND_PER_GATHER
+        if best is None or cost < best[0]:
+            best = cost, np.asarray(order, np.int64)
+    return best[1]
+
+
 def _levels_for(bandwidth, J, Np):
     W = min(_window(bandwidth), Np)
     for t in range(MAX_LEVELS, 0, -1):
@@ -227,11 +262,11 @@ def _levels_for(bandwidth, J, Np):
 def prepare(op, kinetics: Kinetics, dt: float, levels: int = 0, order=None) -> BlockedSteps:
     """`BlockedSteps` for `explicit_steps`, on the host (NumPy), once per operator and step.
 
-    The row order is the operator's bandwidth-reducing `order` or the mesh's own, whichever
-    lets more blocks of four rows read their neighbours without gathers at no fewer steps per
-    sweep (a structured wall — a tube's rings — keeps its stencil shape in the mesh's order;
-    reverse Cuthill–McKee scrambles it; on a periodic grid the mesh's order has a band as wide
-    as the grid and is not taken).
+    The row order is the operator's `order` (`surface_operator` chose it by `choose_order`:
+    the candidate whose blocks of four rows most often read their neighbours without gathers,
+    at a narrow band — a tube's rings in order; reverse Cuthill–McKee scrambles them; on a
+    periodic grid the mesh's order has a band as wide as the grid), else chosen here the same
+    way.
 
     **Arguments:** `op` a concrete `SurfaceOperator`; `kinetics` concrete `Kinetics`; `dt` the
     step (model time, > 0); `levels` steps per sweep (0: the largest ≤ 16 whose wavefront fits
@@ -254,21 +289,12 @@ def prepare(op, kinetics: Kinetics, dt: float, levels: int = 0, order=None) -> B
         order = np.asarray(order, np.int64)
         if order.shape != (N,) or not np.array_equal(np.sort(order), np.arange(N)):
             raise ValueError(f"prepare: order must be a permutation of the {N} nodes")
-        candidates = [order]
+    elif op.order is not None:
+        order = np.asarray(op.order, np.int64)
     else:
-        candidates = [np.arange(N)]
-        if op.order is not None:
-            rcm = np.asarray(op.order, np.int64)
-            candidates = [rcm, np.arange(N), *level_orders(nbr)]
-    best = None
-    for order in candidates:
-        col, coef, contiguous, inv = _blocks(nbr, vals, order)
-        band = int(np.abs(col - (BLOCK * np.arange(col.shape[0]))[:, None, None]
-                          - np.arange(BLOCK)[None, None, :]).max())
-        cost = (1.0 - contiguous.mean()) + band / _BAND_PER_GATHER
-        if best is None or cost < best[0]:
-            best = cost, (order, col, coef, contiguous, inv, band)
-    order, col, coef, contiguous, inv, bandwidth = best[1]
+        order = choose_order(nbr, candidate_orders(nbr))
+    col, coef, contiguous, inv = _blocks(nbr, vals, order)
+    bandwidth = _band(col)
     Nb, J = col.shape[:2]
     Np = Nb * BLOCK
     gather = np.flatnonzero(~contiguous)

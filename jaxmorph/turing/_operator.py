@@ -24,7 +24,7 @@ import numpy as np
 
 from ..materials import fibre_orientation_tensor
 from ..mesh import element_geometry
-from ._native import bandwidth_order
+from ._native import candidate_orders, choose_order
 from ._model import TuringModel, tangent_orientation
 
 
@@ -92,8 +92,10 @@ class SurfaceOperator(eqx.Module):
     - `triangles`: `(M, 3)`; `grads`: `(M, 3, 3)` tangent gradients of the hat functions;
       `areas`: `(M,)`; `normals`: `(M, 3)`; `orientation`: `(M, 3, 3)` unit-trace tangent
       orientation tensor per triangle (used by the S5 statistics).
-    - `order`: `(N,)` int32 bandwidth-reducing node order (reverse Cuthill–McKee) for the
-      compiled explicit steps (`_native`), or None (then the mesh's own order).
+    - `order`: `(N,)` int32 node order for the compiled explicit steps (`_native`): narrow
+      band, most four-row blocks read without gathers (`_native.choose_order` among reverse
+      Cuthill–McKee, the mesh's own, breadth-first levels and (u, v) order), or None (then
+      `_native.prepare` chooses).
     """
 
     nbr: jax.Array
@@ -209,7 +211,14 @@ def surface_operator(geometry, orientation, model: TuringModel = TuringModel()) 
     mass = jnp.zeros(n).at[tri.reshape(-1)].add(jnp.repeat(areas / 3.0, 3))
     return SurfaceOperator(jnp.asarray(nbr.T), jnp.swapaxes(stiff.reshape(2, n, width), 1, 2),
                            mass, tri, grads, areas, normals, at,
-                           jnp.asarray(bandwidth_order(nbr.T)))
+                           jnp.asarray(choose_order(nbr.T, candidate_orders(nbr.T, _concrete_uv(
+                               geometry))), jnp.int32))
+
+
+def _concrete_uv(geometry):
+    """The geometry's surface coordinates `uv` as a host array, or None (none, or traced)."""
+    uv = getattr(geometry, "uv", None)
+    return None if uv is None or isinstance(uv, jax.core.Tracer) else np.asarray(uv)
 
 
 def to_dense_stiffness(op: SurfaceOperator):
