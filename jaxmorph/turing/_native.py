@@ -254,7 +254,9 @@ def _levels_for(bandwidth, J, Np):
     W = min(_window(bandwidth), Np)
     for t in range(MAX_LEVELS, 0, -1):
         rows = min(Np, t * bandwidth + _CHUNK)
-        if rows * (J * 20 + 16) + (t - 1) * W * 16 <= _L2_BUDGET or rows == Np and t == MAX_LEVELS:
+        # bytes per row: J slot bases (4 B per block each), 16 B of coefficients per slot, the
+        # self factor; one state window per intermediate level
+        if rows * (J * 17 + 16) + (t - 1) * W * 16 <= _L2_BUDGET or rows == Np and t == MAX_LEVELS:
             return t
     return 1
 
