@@ -81,6 +81,9 @@ def main():
     ap.add_argument("--no-pypde", action="store_true")
     ap.add_argument("--tubes", type=int, nargs="*", default=[64, 128, 200],
                     help="n_circ of the capped tubes (80 x 5 mm) of the second table (none: skip)")
+    ap.add_argument("--subdivided", type=int, nargs="*", default=[2, 3],
+                    help="midpoint subdivisions of a checkerboard tube (the pattern stage's "
+                         "meshes) for the row-order table (none: skip)")
     ap.add_argument("--diagonals", nargs="+", default=["uniform", "alternate"],
                     choices=["uniform", "alternate"], help="wall quad cuts of the tubes")
     args = ap.parse_args()
@@ -194,6 +197,8 @@ def main():
               f"{pde_jit:>9.2f} {prep_s:>8.2f} {err:>9.1e} {imex_rate:>9.0f}", flush=True)
     if args.tubes:
         tube_table(args, model, D, best_of)
+    if args.subdivided:
+        subdivided_table(args, model)
     print("# load average at end: " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
@@ -208,6 +213,43 @@ def interleaved_best(runs, reps):
             w, c = time.perf_counter() - t0, time.process_time() - c0
             best[k] = (min(best[k][0], w), min(best[k][1], c))
     return best
+
+
+def subdivided_table(args, model):
+    """The compiled kernel on what the pattern stage really runs on: a design tube
+    (`closed_tube(80, 5, 24, diagonals="alternate")`, the quick c-shape's kind) subdivided at
+    its edge midpoints (`turing.subdivide`, new nodes appended), in the row order that
+    `surface_operator` chose and in reverse Cuthill–McKee, interleaved."""
+    from jaxmorph import mesh as M
+    from jaxmorph.turing import _native as N
+
+    if not T.native_status()[0]:
+        return
+    print("\n# subdivided checkerboard tube (80 x 5 mm, 24 around): the chosen row order vs "
+          "reverse Cuthill-McKee; ns per row and step, best of 7 interleaved, CPU")
+    print(f"{'levels':>6} {'nodes':>7} {'chosen: band':>13} {'contig':>6} {'ns':>6} "
+          f"{'rcm: band':>10} {'contig':>6} {'ns':>6} {'rcm/chosen':>10}")
+    base = M.closed_tube(80.0, 5.0, 24, diagonals="alternate")
+    for level in args.subdivided:
+        m, fib = base, np.tile([0.0, 0.0, 1.0], (base.n_nodes, 1))
+        for _ in range(level):
+            m, fib = T.subdivide(m, fib)
+        op = T.surface_operator(m, jnp.asarray(fib), model)
+        dt = T.stable_time_step(op, KIN)
+        x0 = T.initial_state(m.n_nodes, KIN, seed=1, amplitude=0.05)
+        layouts = {"chosen": T.prepare_explicit(op, KIN, dt),
+                   "rcm": T.prepare_explicit(op, KIN, dt, order=N.bandwidth_order(op.nbr))}
+        steps = args.steps
+        f = jax.jit(lambda x, b: T.explicit_steps(b, x, steps)[0])
+        for b in layouts.values():
+            f(x0, b).block_until_ready()
+        t = interleaved_best({k: (lambda b=b: f(x0, b).block_until_ready())
+                              for k, b in layouts.items()}, reps=7)
+        ns = {k: 1e9 * t[k][1] / steps / m.n_nodes for k in layouts}
+        c, r = layouts["chosen"], layouts["rcm"]
+        print(f"{level:>6} {m.n_nodes:>7} {c.bandwidth:>13} {c.contiguous_fraction:>6.3f} "
+              f"{ns['chosen']:>6.2f} {r.bandwidth:>10} {r.contiguous_fraction:>6.3f} "
+              f"{ns['rcm']:>6.2f} {ns['rcm'] / ns['chosen']:>10.2f}", flush=True)
 
 
 def tube_table(args, model, D, best_of):
