@@ -9,7 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-
 from .. import _jit_memory
 from ._candidates import CANDIDATES_FILE, choose_pattern
 from ._config import RunConfig, print_refine_levels

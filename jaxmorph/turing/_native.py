@@ -2,11 +2,11 @@
 
 `explicit_steps(blocked, x, steps)` takes `steps` forward-Euler steps of `euler_step` in
 `_native_rd.cc`, on an operator laid out once by `prepare`: rows in blocks of four (one 8-lane
-vector of (U, V)), in the row order — the operator's reverse Cuthill–McKee `order`, the mesh's
-own, or a breadth-first level order (`level_orders`) — that lets most blocks read each
-neighbour slot with one vector load at a narrow bandwidth, and several steps per sweep over the
-rows (a wavefront whose working set stays in cache), so the operator is streamed from memory
-once per sweep rather than once per step (`benchmarks/README.md`, "A compiled
+vector of (U, V)), in the row order `surface_operator` stored (`choose_order` among
+`candidate_orders`: reverse Cuthill–McKee, the mesh's own, breadth-first levels, (u, v)) that
+lets most blocks read each neighbour slot with one vector load at a narrow bandwidth, and
+several steps per sweep over the rows (a wavefront whose working set stays in cache), so the
+operator is streamed from memory once per sweep rather than once per step (`benchmarks/README.md`, "A compiled
 reaction–diffusion step", "Contiguous blocks"). Same values as the JAX steps to round-off (the
 same products, summed in another order).
 
