@@ -6,8 +6,8 @@ vector of (U, V)), in the row order `surface_operator` stored (`choose_order` am
 `candidate_orders`: reverse Cuthill–McKee, the mesh's own, breadth-first levels, (u, v)) that
 lets most blocks read each neighbour slot with one vector load at a narrow bandwidth, and
 several steps per sweep over the rows (a wavefront whose working set stays in cache), so the
-operator is streamed from memory once per sweep rather than once per step (`benchmarks/README.md`, "A compiled
-reaction–diffusion step", "Contiguous blocks"). Same values as the JAX steps to round-off (the
+operator is streamed from memory once per sweep rather than once per step
+(`benchmarks/README.md`, "A compiled reaction–diffusion step", "Contiguous blocks"). Same values as the JAX steps to round-off (the
 same products, summed in another order).
 
 It is a custom call: it runs inside `jit` and `lax` loops (no derivative rule: the
