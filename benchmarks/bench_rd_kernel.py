@@ -1,4 +1,4 @@
-"""The compiled mesh reaction–diffusion kernel against an earlier revision's, and by steps per sweep.
+"""The compiled mesh RD kernel against an earlier revision's, and by steps per sweep.
 
 Table 1: this tree's kernel (`turing.prepare_explicit` / `explicit_steps`) and the kernel of git
 revision `--against` (its `_native_rd.cc` and `_native.py`, taken with `git show`, built under
@@ -46,8 +46,10 @@ def load_revision(rev: str, tmp: Path):
     src = tmp / f"rd_{rev}.cc"
     src.write_text(show("jaxmorph/turing/_native_rd.cc"))
     code = show("jaxmorph/turing/_native.py")
-    code = (code.replace('_TARGET = "jaxmorph_rd_explicit"', f'_TARGET = "jaxmorph_rd_explicit_{rev}"')
-            .replace('_SOURCE = Path(__file__).with_name("_native_rd.cc")', f'_SOURCE = Path({str(src)!r})')
+    code = (code.replace('_TARGET = "jaxmorph_rd_explicit"',
+                         f'_TARGET = "jaxmorph_rd_explicit_{rev}"')
+            .replace('_SOURCE = Path(__file__).with_name("_native_rd.cc")',
+                     f'_SOURCE = Path({str(src)!r})')
             .replace("from .. import native", "from jaxmorph import native")
             .replace("from ._model import Kinetics", "from jaxmorph.turing._model import Kinetics"))
     path = tmp / f"native_{rev}.py"

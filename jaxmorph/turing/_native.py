@@ -7,8 +7,8 @@ vector of (U, V)), in the row order `surface_operator` stored (`choose_order` am
 lets most blocks read each neighbour slot with one vector load at a narrow bandwidth, and
 several steps per sweep over the rows (a wavefront whose working set stays in cache), so the
 operator is streamed from memory once per sweep rather than once per step
-(`benchmarks/README.md`, "A compiled reaction–diffusion step", "Contiguous blocks"). Same values as the JAX steps to round-off (the
-same products, summed in another order).
+(`benchmarks/README.md`, "A compiled reaction–diffusion step", "Contiguous blocks"). Same
+values as the JAX steps to round-off (the same products, summed in another order).
 
 It is a custom call: it runs inside `jit` and `lax` loops (no derivative rule: the
 differentiated reaction–diffusion steps of `jaxmorph.refine` stay in JAX). Built on first use
@@ -337,7 +337,8 @@ def explicit_steps(blocked: BlockedSteps, x, steps: int):
     shape = jax.ShapeDtypeStruct((2, N), jnp.float64)
     call = jax.ffi.ffi_call(_TARGET, (shape, shape), vmap_method="sequential")
     return call(x, blocked.order, blocked.base, blocked.gather_col, blocked.gather_index,
-                blocked.coef, blocked.self_factor, blocked.kinetics, blocked.dt, steps=np.int64(steps),
+                blocked.coef, blocked.self_factor, blocked.kinetics, blocked.dt,
+                steps=np.int64(steps),
                 levels=np.int64(blocked.levels), bandwidth=np.int64(blocked.bandwidth),
                 chunk=np.int64(blocked.chunk))
 
