@@ -4,11 +4,14 @@ Table 1: this tree's kernel (`turing.prepare_explicit` / `explicit_steps`) and t
 revision `--against` (its `_native_rd.cc` and `_native.py`, taken with `git show`, built under
 another FFI target name, with that revision's own layout), on the same operator, in one process,
 calls interleaved (`--reps` rounds of `--steps` steps; best wall and CPU time of each). The old
-kernel runs twice: in its own row order (reverse Cuthill–McKee, what that revision's
-`surface_operator` stored) and in the order this tree chooses, so the table separates the gain
-of the kernel from the gain of the order.
+kernel runs twice: in its own row order (what that revision's `surface_operator` stored: its
+`choose_order` among its `candidate_orders`, or reverse Cuthill–McKee before it had them) and
+in the order this tree chooses, so the table separates the gain of the kernel from the gain of
+the order. `slots` is this tree's neighbour slots per four-row block.
 Table 2: this tree's kernel at several steps per sweep (`levels`), interleaved the same way.
-Meshes: `mesh.closed_tube(80, 5, n_circ, diagonals=...)`, fibres along the axis.
+Meshes: `mesh.closed_tube(80, 5, n_circ, diagonals=...)`, fibres along the axis, and (rows
+`alter/Kx`) the checkerboard tube of 24 around subdivided K times at its edge midpoints, as the
+pattern stage forms its patterns.
 
     .venv/bin/python benchmarks/bench_rd_kernel.py --against e96ee39 --tubes 64 128 200
 """
@@ -77,10 +80,14 @@ def interleaved(runs: dict, reps: int) -> dict:
     return best
 
 
-def tube_case(nc, diagonals):
+def tube_case(nc, diagonals, subdivide=0):
+    """A tube `closed_tube(80, 5, nc, diagonals)`, midpoint-subdivided `subdivide` times
+    (the pattern stage's meshes), fibres along the axis: `(mesh, operator, dt, x0)`."""
     m = M.closed_tube(80.0, 5.0, nc, diagonals=diagonals)
-    op = T.surface_operator(m, jnp.tile(jnp.array([0.0, 0.0, 1.0]), (m.n_nodes, 1)),
-                            T.TuringModel(length_unit=1.0))
+    fib = np.tile([0.0, 0.0, 1.0], (m.n_nodes, 1))
+    for _ in range(subdivide):
+        m, fib = T.subdivide(m, fib)
+    op = T.surface_operator(m, jnp.asarray(fib), T.TuringModel(length_unit=1.0))
     dt = T.stable_time_step(op, KIN)
     return m, op, dt, T.initial_state(m.n_nodes, KIN, seed=1, amplitude=0.05)
 
@@ -90,6 +97,9 @@ def main():
     ap.add_argument("--against", default="e96ee39", help="git revision of the other kernel")
     ap.add_argument("--tubes", type=int, nargs="+", default=[64, 128, 200])
     ap.add_argument("--diagonals", nargs="+", default=["uniform", "alternate"])
+    ap.add_argument("--subdivided", type=int, nargs="*", default=[2, 3],
+                    help="midpoint subdivisions of a checkerboard tube of 24 around (the quick "
+                         "c-shape's pattern meshes) for more rows of table 1 (none: skip)")
     ap.add_argument("--levels", type=int, nargs="*", default=[4, 8, 12, 16],
                     help="steps per sweep of table 2 (at the largest tube; none: skip)")
     ap.add_argument("--steps", type=int, default=200)
@@ -104,14 +114,21 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         old = load_revision(args.against, Path(tmp))
         print(f"\n# this tree vs {args.against}")
-        print(f"{'cuts':>9} {'n_circ':>6} {'nodes':>7} {'band':>5} {'rcm band':>8} {'contig':>6} "
+        print(f"{'cuts':>9} {'n_circ':>6} {'nodes':>7} {'band':>5} {'old band':>8} {'contig':>6} "
               f"{'wall new':>8} {'wall old':>8} {'cpu new':>8} {'cpu old':>8} {'old/new':>7} "
               f"{'old, new order':>14} {'ratio':>6} {'max|dx|':>8}")
-        for diagonals in args.diagonals:
-            for nc in args.tubes:
-                m, op, dt, x0 = tube_case(nc, diagonals)
-                rcm = eqx.tree_at(lambda o: o.order, op,
-                                  jnp.asarray(old.bandwidth_order(op.nbr), jnp.int32))
+        rows = [(d, nc, 0) for d in args.diagonals for nc in args.tubes]
+        rows += [("alternate", 24, k) for k in args.subdivided]
+        for diagonals, nc, sub in rows:
+                m, op, dt, x0 = tube_case(nc, diagonals, sub)
+                nbr = np.asarray(op.nbr)
+                if hasattr(old, "choose_order"):
+                    uv = getattr(m, "uv", None)
+                    own = old.choose_order(nbr, old.candidate_orders(
+                        nbr, None if uv is None else np.asarray(uv)))
+                else:
+                    own = old.bandwidth_order(nbr)
+                rcm = eqx.tree_at(lambda o: o.order, op, jnp.asarray(own, jnp.int32))
                 bn, bo, bs = (T.prepare_explicit(op, KIN, dt), old.prepare(rcm, KIN, dt),
                               old.prepare(op, KIN, dt))
                 fn = jax.jit(lambda x, b: T.explicit_steps(b, x, steps)[0])
@@ -122,7 +139,8 @@ def main():
                                  "old": lambda: fo(x0, bo).block_until_ready(),
                                  "same": lambda: fo(x0, bs).block_until_ready()}, args.reps)
                 ns = {k: tuple(1e9 * v / steps / m.n_nodes for v in t[k]) for k in t}
-                print(f"{diagonals:>9} {nc:>6} {m.n_nodes:>7} {bn.bandwidth:>5} {bo.bandwidth:>8} "
+                cuts = diagonals if sub == 0 else f"{diagonals[:5]}/{sub}x"
+                print(f"{cuts:>9} {nc:>6} {m.n_nodes:>7} {bn.bandwidth:>5} {bo.bandwidth:>8} "
                       f"{bn.contiguous_fraction:>6.3f} {ns['new'][0]:>8.2f} {ns['old'][0]:>8.2f} "
                       f"{ns['new'][1]:>8.2f} {ns['old'][1]:>8.2f} "
                       f"{ns['old'][1] / ns['new'][1]:>7.2f} {ns['same'][1]:>14.2f} "
