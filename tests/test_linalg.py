@@ -315,3 +315,33 @@ def test_mkl_is_named_for_pypardiso_without_its_recursive_search(monkeypatch):
         assert path and os.path.isfile(path) and "mkl_rt" in os.path.basename(path)
     finally:
         _host._name_mkl_library.cache_clear()
+
+
+def test_pypardiso_is_imported_after_mkl_is_named():
+    """pypardiso makes a solver as it is imported (`pypardiso.scipy_aliases`), so MKL must be
+    named before the import: in a fresh process without `PYPARDISO_MKL_RT`, probing PARDISO
+    runs no recursive glob (0.2–0.4 s of the README example's cached run)."""
+    import subprocess
+    import sys
+
+    from jaxmorph.linalg import _host
+
+    if not _host.pardiso_available():
+        pytest.skip("no MKL PARDISO here")
+    code = (
+        "import glob, os\n"
+        "os.environ.pop('PYPARDISO_MKL_RT', None)\n"
+        "calls = []\n"
+        "real = glob.glob\n"
+        "def spy(*a, **k):\n"
+        "    calls.append(k.get('recursive', False))\n"
+        "    return real(*a, **k)\n"
+        "glob.glob = spy\n"
+        "from jaxmorph.linalg import _host\n"
+        "assert _host.pardiso_available()\n"
+        "print('recursive', sum(calls))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "recursive 0" in out.stdout, out.stdout

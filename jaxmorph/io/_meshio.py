@@ -6,7 +6,6 @@ Named node and element sets travel as 0/1 point and cell data called `nodeset:<n
 
 from pathlib import Path
 
-import meshio
 import numpy as np
 
 from ..mesh import TriMesh
@@ -25,6 +24,8 @@ def _as_columns(name, a, n, kind):
 def mesh_format(path) -> str:
     """The meshio format name for `path`'s extension (the longest known one, so `.vtu`,
     `.xdmf`, `.msh`, ...); raises `ValueError` naming the extension and the known ones."""
+    import meshio  # imported on use: 50 ms of `import jaxmorph` otherwise
+
     path = Path(path)
     suffixes = [s.lower() for s in path.suffixes]
     for i in range(len(suffixes)):
@@ -59,6 +60,8 @@ def write_mesh(path, mesh: TriMesh, point_data=None, cell_data=None, points=None
         cd[_ELEMSET + name] = [mask]
     if mesh.uv is not None:
         pd["uv"] = np.asarray(mesh.uv)
+    import meshio
+
     x = np.asarray(mesh.points if points is None else points)
     out = meshio.Mesh(x, [("triangle", np.asarray(mesh.triangles))], point_data=pd, cell_data=cd)
     # XDMF: inline XML data, so no HDF5 library is needed to write or read it.
@@ -73,6 +76,8 @@ def read_mesh(path, check=True):
 
     **Returns:** `(mesh, point_data, cell_data)`, the data without the set and `uv` entries.
     """
+    import meshio
+
     m = meshio.read(Path(path))
     blocks = [c for c in m.cells if c.type == "triangle"]
     if not blocks:

@@ -245,7 +245,7 @@ def _name_mkl_library() -> None:
 
     pypardiso looks for `mkl_rt` with a recursive glob over `sys.prefix` on every construction
     unless `PYPARDISO_MKL_RT` names it (0.3–0.4 s each: a third of the README example's cached
-    run). The `mkl` wheel puts it in `sys.prefix/lib` (or the user base's): look there, not
+    run), and constructs one as it is imported (`pypardiso.scipy_aliases`): call this first. The `mkl` wheel puts it in `sys.prefix/lib` (or the user base's): look there, not
     below; if it is elsewhere pypardiso's own search still runs, once (`_PardisoEngine._new`
     then names what it found).
     """
@@ -267,9 +267,9 @@ def _name_mkl_library() -> None:
 def pardiso_available() -> bool:
     """Whether MKL PARDISO can be loaded (through the `pypardiso` package; probed once)."""
     try:
-        import pypardiso  # noqa: F401
+        _name_mkl_library()  # before the import: pypardiso makes a solver as it is imported
+        import pypardiso
 
-        _name_mkl_library()
         pypardiso.PyPardisoSolver()
     except Exception:
         return False
@@ -323,9 +323,9 @@ class _PardisoEngine:
     def _new(mtype):
         import os
 
+        _name_mkl_library()  # before the import: pypardiso makes a solver as it is imported
         import pypardiso
 
-        _name_mkl_library()
         s = pypardiso.PyPardisoSolver(mtype=mtype)
         # Where `_name_mkl_library` did not find it, name what pypardiso's own (recursive, 0.4 s)
         # search found, once, for the rest of the process.

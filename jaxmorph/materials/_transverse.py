@@ -152,16 +152,24 @@ def rotation_coefficients(m: TransverselyIsotropic) -> RotationCoefficients:
     )
 
 
+def _outer(x, y):
+    """`x_ij y_kl` as `(..., 3, 3, 3, 3)` for `x`, `y` of shape `(..., 3, 3)` (either
+    unbatched): a broadcast product, which traces in microseconds where `jnp.einsum` plans a
+    contraction at every trace."""
+    return x[..., :, :, None, None] * y[..., None, None, :, :]
+
+
+def _cross(x, y):
+    """`x_ik y_jl` as `(..., 3, 3, 3, 3)` (shapes as `_outer`)."""
+    return x[..., :, None, :, None] * y[..., None, :, None, :]
+
+
 def _affine_part(B: RotationCoefficients, a):
     """Terms of Eq. S5 linear in `a` (B2, B3) for `a` of shape (..., 3, 3)."""
     d = jnp.eye(3, dtype=a.dtype)
-    t2 = jnp.einsum("...ij,kl->...ijkl", a, d) + jnp.einsum("ij,...kl->...ijkl", d, a)
-    t3 = (
-        jnp.einsum("...ik,jl->...ijkl", a, d)
-        + jnp.einsum("...il,jk->...ijkl", a, d)
-        + jnp.einsum("...jk,il->...ijkl", a, d)
-        + jnp.einsum("...jl,ik->...ijkl", a, d)
-    )
+    t2 = _outer(a, d) + _outer(d, a)
+    # a_ik δ_jl + a_il δ_jk + a_jk δ_il + a_jl δ_ik
+    t3 = _cross(a, d) + _cross(a, d).swapaxes(-1, -2) + _cross(d, a).swapaxes(-1, -2) + _cross(d, a)
     return _bc(B.B2) * t2 + _bc(B.B3) * t3
 
 
@@ -174,8 +182,8 @@ def _bc(b):
 def isotropic_part(B: RotationCoefficients, dtype=float):
     """The `a`-independent terms of Eq. S5 (B4, B5), shape (3, 3, 3, 3)."""
     d = jnp.eye(3, dtype=dtype)
-    t4 = jnp.einsum("ij,kl->ijkl", d, d)
-    t5 = jnp.einsum("ik,jl->ijkl", d, d) + jnp.einsum("il,jk->ijkl", d, d)
+    t4 = _outer(d, d)
+    t5 = _cross(d, d) + _cross(d, d).swapaxes(-1, -2)
     return _bc(B.B4) * t4 + _bc(B.B5) * t5
 
 
@@ -190,7 +198,7 @@ def stiffness_tensor(B: RotationCoefficients, a) -> jax.Array:
     """
     a = jnp.asarray(a)
     return (
-        _bc(B.B1) * jnp.einsum("...ij,...kl->...ijkl", a, a)
+        _bc(B.B1) * _outer(a, a)
         + _affine_part(B, a)
         + isotropic_part(B, a.dtype)
     )
@@ -203,7 +211,7 @@ def stiffness_tensor_jvp(B: RotationCoefficients, a, da) -> jax.Array:
     `dC = B1 (da⊗a + a⊗da) + B2 (da⊗δ + δ⊗da) + B3 (da_ik δ_jl + …)`. Shapes as `stiffness_tensor`.
     """
     a, da = jnp.asarray(a), jnp.asarray(da)
-    quad = jnp.einsum("...ij,...kl->...ijkl", da, a) + jnp.einsum("...ij,...kl->...ijkl", a, da)
+    quad = _outer(da, a) + _outer(a, da)
     return _bc(B.B1) * quad + _affine_part(B, da)
 
 

@@ -13,7 +13,6 @@ from typing import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optax
 from jaxtyping import Array, Bool, Float, Int
 
 from ._base import AbstractOptimiser, Evaluation, OptState, check_bounds
@@ -203,6 +202,8 @@ def make_optimiser(method, options: dict | None = None) -> AbstractOptimiser:
     ("adam", "sgd", "lbfgs", ...; options: learning_rate and the optax arguments, plus
     `penalty`, `multiplier_every`), an `optax.GradientTransformation`, or an
     `AbstractOptimiser` instance (returned as is)."""
+    import optax  # imported on use: 60 ms of `import jaxmorph.design` otherwise
+
     options = dict(options or {})
     if isinstance(method, AbstractOptimiser):
         if options:

@@ -12,13 +12,15 @@ lam_i <- max(0, lam_i + rho g_i) every `multiplier_every` steps.
 
 from __future__ import annotations
 
-from typing import Any, Callable, ClassVar
+from typing import TYPE_CHECKING, Any, Callable, ClassVar
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optax
 from jaxtyping import Array, Float, Int
+
+if TYPE_CHECKING:
+    import optax
 
 from ._base import AbstractOptimiser, Evaluation, OptState, evaluate
 
@@ -101,6 +103,8 @@ class OptaxMethod(AbstractOptimiser):
             updates, opt_state = self.transform.update(
                 grad, ms.opt_state, x, value=value, grad=grad, value_fn=value_fn
             )
+        import optax  # imported on use (an `OptaxMethod` holds a transformation: loaded)
+
         x_new = jnp.clip(optax.apply_updates(x, updates), lo, hi)
         ev_new = evaluate(fun, x_new)
         count = ms.count + 1
