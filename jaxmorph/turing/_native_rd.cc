@@ -92,46 +92,59 @@ struct Level {
   int64_t mirror;  // W for a window, 0 for a whole array
 };
 
-// Rows 4q … 4q + 3 of one level. A contiguous block's slot s reads rows base + 0 … base + 3
-// (its four rows share the neighbour offset of that slot): one 64-byte load, no gather.
+// Blocks q = qa … qb − 1 (rows 4q … 4q + 3) of one level. A contiguous block's slot s reads
+// rows base + 0 … base + 3 (its four rows share the neighbour offset of that slot): one
+// 64-byte load, no gather. Its own function (not inlined into the sweep) with the slot loop
+// unrolled: then the layout's pointers, the masks and the kinetics stay in registers; inlined,
+// the compiler reloaded them from the stack and the Level structs at every block (≈ 90
+// instructions per block against ≈ 55; measured 1.1–1.3× on 1e4–1e5-node tubes).
 template <int kJ>
-inline void block_update(int64_t q, const Layout& L, const Level& in, const Level& out,
-                         const Kinetics& k) {
+__attribute__((noinline)) void block_range(int64_t qa, int64_t qb, const Layout L,
+                                           const Level in, const Level out, const Kinetics k) {
   const int64_t J = kJ > 0 ? kJ : L.slots;
-  const double* w = L.coef + 2 * kW * q * J;
-  const int32_t g = L.gindex[q];
   const double* __restrict src = in.p;
-  const int64_t m = in.mask;
-  // Two partial sums: the neighbour products are independent; one running sum would chain
-  // their multiply-adds.
-  v8d acc0 = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, acc1 = acc0;
-  int64_t s = 0;
-  if (g < 0) {
-    const int32_t* c = L.base + q * J;
-    for (; s + 2 <= J; s += 2) {
-      acc0 += load8(w + 8 * s) * load8(src + 2 * (c[s] & m));
-      acc1 += load8(w + 8 * s + 8) * load8(src + 2 * (c[s + 1] & m));
-    }
-    if (s < J) acc0 += load8(w + 8 * s) * load8(src + 2 * (c[s] & m));
-  } else {
-    const int32_t* c = L.gcol + kW * g * J;
-    for (; s + 2 <= J; s += 2) {
-      acc0 += load8(w + 8 * s) * gather4(src, c + 4 * s, m);
-      acc1 += load8(w + 8 * s + 8) * gather4(src, c + 4 * s + 4, m);
-    }
-    if (s < J) acc0 += load8(w + 8 * s) * gather4(src, c + 4 * s, m);
-  }
-  const v8d x = load8(src + 2 * ((kW * q) & m));
-  const v8d xu = __builtin_shufflevector(x, x, 0, 0, 2, 2, 4, 4, 6, 6);
-  const v8d xv = __builtin_shufflevector(x, x, 1, 1, 3, 3, 5, 5, 7, 7);
-  v8d r = k.a * xu + k.b * xv + k.c;
+  double* __restrict dst = out.p;
+  const int64_t m = in.mask, mo = out.mask, mirror = out.mirror;
+  const int32_t* __restrict gindex = L.gindex;
+  const int32_t* __restrict base = L.base;
+  const int32_t* __restrict gcol = L.gcol;
+  const double* __restrict coef = L.coef;
+  const double* __restrict self = L.self;
+  const v8d ka = k.a, kb = k.b, kc = k.c, khi = k.hi;
+  const double dt = k.dt;
   const v8d zero = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
-  r = r < zero ? zero : r;
-  r = r > k.hi ? k.hi : r;
-  const v8d res = load8(L.self + 2 * kW * q) * x + (acc0 + acc1) + k.dt * r;
-  const int64_t at = (kW * q) & out.mask;
-  __builtin_memcpy(out.p + 2 * at, &res, sizeof res);
-  if (out.mirror && at == 0) __builtin_memcpy(out.p + 2 * out.mirror, &res, sizeof res);
+  for (int64_t q = qa; q < qb; ++q) {
+    const double* w = coef + 2 * kW * q * J;
+    const int32_t g = gindex[q];
+    // Two partial sums (even and odd slots, in slot order): the neighbour products are
+    // independent; one running sum would chain their multiply-adds.
+    v8d acc0 = zero, acc1 = zero;
+    if (g < 0) {
+      const int32_t* c = base + q * J;
+#pragma GCC unroll 16
+      for (int64_t s = 0; s < J; ++s) {
+        const v8d t = load8(w + 8 * s) * load8(src + 2 * (c[s] & m));
+        if (s % 2 == 0) acc0 += t; else acc1 += t;
+      }
+    } else {
+      const int32_t* c = gcol + kW * g * J;
+#pragma GCC unroll 16
+      for (int64_t s = 0; s < J; ++s) {
+        const v8d t = load8(w + 8 * s) * gather4(src, c + 4 * s, m);
+        if (s % 2 == 0) acc0 += t; else acc1 += t;
+      }
+    }
+    const v8d x = load8(src + 2 * ((kW * q) & m));
+    const v8d xu = __builtin_shufflevector(x, x, 0, 0, 2, 2, 4, 4, 6, 6);
+    const v8d xv = __builtin_shufflevector(x, x, 1, 1, 3, 3, 5, 5, 7, 7);
+    v8d r = ka * xu + kb * xv + kc;
+    r = r < zero ? zero : r;
+    r = r > khi ? khi : r;
+    const v8d res = load8(self + 2 * kW * q) * x + (acc0 + acc1) + dt * r;
+    const int64_t at = (kW * q) & mo;
+    __builtin_memcpy(dst + 2 * at, &res, sizeof res);
+    if (mirror && at == 0) __builtin_memcpy(dst + 2 * mirror, &res, sizeof res);
+  }
 }
 
 // One sweep of `levels` steps from lev[0] to lev[levels]. Each level advances at most `chunk`
@@ -153,9 +166,7 @@ void sweep(const Layout& L, int64_t levels, int64_t b, int64_t chunk, const Leve
         upto = std::max<int64_t>(0, (front[l - 1] - b - 1) & ~(kW - 1));
       }
       upto = std::min(upto, front[l] + chunk);
-      for (int64_t q = front[l] / kW; q < upto / kW; ++q) {
-        block_update<kJ>(q, L, lev[l - 1], lev[l], k);
-      }
+      if (upto > front[l]) block_range<kJ>(front[l] / kW, upto / kW, L, lev[l - 1], lev[l], k);
       front[l] = std::max(front[l], upto);
     }
   }
