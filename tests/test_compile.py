@@ -127,3 +127,35 @@ def test_long_runs_clear_the_compiled_programs_near_the_memory_map_limit(monkeyp
     lines = []
     assert jm.relieve(lines.append)
     assert jm.map_count() < held - 40 and "memory maps" in lines[0]
+
+
+def test_host_side_constructors_compile_nothing(caplog):
+    """`jnp.asarray` of a NumPy array compiles a `stage` program for every new shape and dtype
+    (jax 0.12; 8–30 ms each, tens of them at the start of a design run): a mesh, its sets, its
+    wall sections and a sparsity pattern — each of a new shape at nearly every call — reach the
+    device through `jaxmorph._host_arrays.to_device` without compiling, and hold the same
+    values and dtypes."""
+    import numpy as np
+
+    from jaxmorph import linalg, mesh, tube
+    from jaxmorph._host_arrays import to_device
+
+    jax.clear_caches()
+    caplog.set_level(logging.WARNING)
+    jax.config.update("jax_log_compiles", True)
+    try:
+        m = mesh.closed_tube(23.0, 3.0, 7)  # sizes no other test uses
+        sec = tube.sections(m)
+        dofs = (6 * np.asarray(m.triangles)[:, :, None] + np.arange(6)).reshape(-1, 18)
+        pat = linalg.sparsity_pattern(dofs, 6 * m.n_nodes)
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    compiled = [r.getMessage()[:120] for r in caplog.records
+                if r.getMessage().startswith("Compiling")]
+    assert compiled == []
+    assert m.triangles.dtype == jnp.int32 and m.points.dtype == jnp.float64
+    assert sec.weights.shape[1] == m.n_nodes and pat.rows.dtype == jnp.int32
+    x = np.arange(6, dtype=np.int64).reshape(2, 3)
+    for dtype in (None, np.int32, float):
+        a, b = to_device(x, dtype), jnp.asarray(x, dtype=dtype)
+        assert a.dtype == b.dtype and bool(jnp.all(a == b))

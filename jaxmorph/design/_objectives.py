@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host_arrays import to_device
 from ..mesh import TriMesh
 from ..tube import angle_between, section_normal, twist_angle
 
@@ -37,7 +38,7 @@ class NodeDisplacement(eqx.Module):
         d = np.asarray(direction, float)
         if d.shape != (3,) or not np.linalg.norm(d) > 0:
             raise ValueError(f"direction must be a non-zero 3-vector, got {direction!r}")
-        self.direction = jnp.asarray(d / np.linalg.norm(d))
+        self.direction = to_device(d / np.linalg.norm(d))
 
     def __call__(self, state, params):
         u = state.x[self.nodes] - params.X[self.nodes]
@@ -70,7 +71,7 @@ class TargetPositions(eqx.Module):
         t = np.asarray(target, float)
         if t.shape != (self.nodes.shape[0], 3):
             raise ValueError(f"target must have shape ({self.nodes.shape[0]}, 3), got {t.shape}")
-        self.target = jnp.asarray(t)
+        self.target = to_device(t)
 
     def __call__(self, state, params):
         r = state.x[self.nodes] - self.target
@@ -111,8 +112,8 @@ class TargetDisplacements(eqx.Module):
         comps = sorted(set(int(c) for c in components))
         if not comps or comps[0] < 0 or comps[-1] > 2:
             raise ValueError(f"components must be a non-empty subset of (0, 1, 2), got {components!r}")
-        self.target = jnp.asarray(t)
-        self.mask = jnp.asarray(np.isin(np.arange(3), comps).astype(float))
+        self.target = to_device(t)
+        self.mask = to_device(np.isin(np.arange(3), comps).astype(float))
 
     def __call__(self, state, params):
         r = (state.x[self.nodes] - params.X[self.nodes] - self.target) * self.mask
@@ -136,7 +137,7 @@ class CentrelineTarget(eqx.Module):
         t = np.asarray(target, float)
         if W.ndim != 2 or t.shape != (W.shape[0], 3):
             raise ValueError(f"weights must be (K, N) and target (K, 3); got {W.shape}, {t.shape}")
-        self.weights, self.target = jnp.asarray(W), jnp.asarray(t)
+        self.weights, self.target = to_device(W), to_device(t)
 
     def centroids(self, x):
         """`(K, 3)` section centroids of node positions `x` `(N, 3)`."""
@@ -197,8 +198,9 @@ class CurveDistance(eqx.Module):
         W, g = np.asarray(weights, float), np.asarray(curve, float)
         if W.ndim != 2 or g.ndim != 2 or g.shape[1] != 3 or len(g) < 2:
             raise ValueError(f"weights must be (K, N) and curve (M ≥ 2, 3); got {W.shape}, {g.shape}")
-        self.weights, self.curve = jnp.asarray(W), jnp.asarray(g)
+        self.weights, self.curve = to_device(W), to_device(g)
 
+    @eqx.filter_jit  # a measure called eagerly (summaries): one program, not one per operation
     def distances(self, x):
         """`(K,)` distances (mm) of the section centroids of `x` `(N, 3)` to the curve."""
         d2 = _segment_distances2(self.weights @ x, self.curve[:-1], self.curve[1:])
@@ -221,7 +223,7 @@ class TipPosition(eqx.Module):
         w, t = np.asarray(weights, float), np.asarray(target, float)
         if w.ndim != 1 or t.shape != (3,):
             raise ValueError(f"weights must be (N,) and target (3,); got {w.shape}, {t.shape}")
-        self.weights, self.target = jnp.asarray(w), jnp.asarray(t)
+        self.weights, self.target = to_device(w), to_device(t)
 
     def __call__(self, state, params):
         r = self.weights @ state.x - self.target
@@ -242,10 +244,11 @@ class TipTangent(eqx.Module):
         t = np.asarray(target, float)
         if t.shape != (3,) or not np.linalg.norm(t) > 0:
             raise ValueError(f"target must be a non-zero 3-vector, got {target!r}")
-        self.ring = jnp.asarray(np.asarray(ring), jnp.int32)
-        self.target = jnp.asarray(t / np.linalg.norm(t))
+        self.ring = to_device(np.asarray(ring), np.int32)
+        self.target = to_device(t / np.linalg.norm(t))
         self.scale = float(scale)
 
+    @eqx.filter_jit
     def angle(self, x):
         """Angle (degrees) between the tip section's normal and the target tangent."""
         return jnp.degrees(angle_between(section_normal(x, self.ring), self.target))
@@ -280,8 +283,8 @@ class SectionTangents(eqx.Module):
         if r.ndim != 2 or W.ndim != 2 or len(W) != len(r) + 1 or g.ndim != 2 or len(g) < 2:
             raise ValueError(f"rings (K-1, n), weights (K, N) and curve (M >= 2, 3) expected; got "
                              f"{r.shape}, {W.shape}, {g.shape}")
-        self.rings = jnp.asarray(r, jnp.int32)
-        self.weights, self.curve, self.scale = jnp.asarray(W), jnp.asarray(g), float(scale)
+        self.rings = to_device(r, np.int32)
+        self.weights, self.curve, self.scale = to_device(W), to_device(g), float(scale)
 
     def _normals_and_targets(self, x):
         n = jax.vmap(lambda ring: section_normal(x, ring))(self.rings)
@@ -291,6 +294,7 @@ class SectionTangents(eqx.Module):
         t = (b - a)[nearest]
         return n, t / jnp.linalg.norm(t, axis=1, keepdims=True)
 
+    @eqx.filter_jit
     def angles(self, x):
         """`(K − 1,)` angles (degrees) between the section normals and their curve tangents."""
         n, t = self._normals_and_targets(x)
@@ -310,9 +314,10 @@ class LengthChange(eqx.Module):
     target: jax.Array  # an array, not a float: batched designs differ in it (design.solve_batch)
 
     def __init__(self, weights, target):
-        self.weights = jnp.asarray(np.asarray(weights, float))
-        self.target = jnp.asarray(float(target))
+        self.weights = to_device(np.asarray(weights, float))
+        self.target = to_device(float(target))
 
+    @eqx.filter_jit
     def length(self, x):
         """`Λ` (mm) of node positions `x` `(N, 3)`."""
         return jnp.sum(jnp.linalg.norm(jnp.diff(self.weights @ x, axis=0), axis=1))
@@ -333,9 +338,9 @@ class TipTwist(eqx.Module):
     scale: float
 
     def __init__(self, ring, reference, target, scale):
-        self.ring = jnp.asarray(np.asarray(ring), jnp.int32)
-        self.reference = jnp.asarray(np.asarray(reference, float))
-        self.target, self.scale = jnp.asarray(float(target)), float(scale)
+        self.ring = to_device(np.asarray(ring), np.int32)
+        self.reference = to_device(np.asarray(reference, float))
+        self.target, self.scale = to_device(float(target)), float(scale)
 
     def angle(self, x):
         """Twist (rad) of the tip section of node positions `x` `(N, 3)`."""

@@ -18,6 +18,7 @@ autodiff), box bounds, and — for the paper's tensor variables — the constrai
 import abc
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -57,6 +58,7 @@ class AbstractOrientation(eqx.Module):
     def from_angle(self, theta, frames):
         """Design variables `(N, k)` for an in-plane fibre at angle `theta` `(N,)` (rad) from e1."""
 
+    @eqx.filter_jit  # called eagerly by the runner's outputs: one program
     def fibre(self, x, frames):
         """Unit fibre vectors `(N, 3)`: the principal eigenvector of `a`."""
         _, v = jnp.linalg.eigh(self.tensor(x, frames))
@@ -275,6 +277,7 @@ def orientation(name: str, **kwargs) -> AbstractOrientation:
     return PARAMETERISATIONS[name](**kwargs)
 
 
+@jax.jit
 def rank_one_defect(a):
     """`(N,)` the second-largest over the largest eigenvalue of `a`: 0 for a rank-one tensor.
 

@@ -102,8 +102,6 @@ def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
     options = S.NewtonOptions(n_steps=nw["n_steps"], rtol=nw["rtol"], max_iter=nw["max_iter"],
                               max_rotation=float(nw["max_rotation"]))
     N, k = m.n_nodes, par.n_vars
-    lo, up = par.bounds(N)
-    lower, upper = jnp.ravel(lo), jnp.ravel(up)
     if problem.design["initial"].startswith("bending"):  # the two-sided layout along the target
         from ._problem import bending_start
 
@@ -111,8 +109,17 @@ def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
                                           mirror=problem.design["initial"] == "bending-mirror"))
     else:
         theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
-    x0 = jnp.clip(jnp.ravel(par.from_angle(theta, b.frames)), lower, upper)
+    lower, upper, x0 = _bounds_and_start(par, N, theta, b.frames)
     return DesignSetup(b, model, params, solver, par, filt, options, N, k, lower, upper, x0)
+
+
+@eqx.filter_jit  # one program at set-up, not one per operation
+def _bounds_and_start(par, N, theta, frames):
+    """`(lower, upper, x0)`, flat: the parameterisation's bounds and the start design of fibre
+    angles `theta` `(N,)` (rad) in `frames`, clipped to them."""
+    lo, up = par.bounds(N)
+    lower, upper = jnp.ravel(lo), jnp.ravel(up)
+    return lower, upper, jnp.clip(jnp.ravel(par.from_angle(theta, frames)), lower, upper)
 
 
 def objective_function(problem: DesignProblem, solver=None):
@@ -422,7 +429,7 @@ class DesignEvaluator:
         otherwise."""
         if not self.constrained:
             n = self.n_nodes * self.n_vars
-            return jnp.zeros((0,)), jnp.zeros((0, n))
+            return jnp.asarray(np.zeros((0,))), jnp.asarray(np.zeros((0, n)))
         with self._on_device():
             return self._cons(self.parameterisation, self.filtered(self._commit(x)),
                               self.built.frames, self.filter)
@@ -871,9 +878,10 @@ def _step_for(opt):
 
 def _history(sol):
     h = sol.state.history
+    f, v, kkt = (np.asarray(a) for a in (h.f, h.violation, h.kkt))  # one transfer each
     k = int(sol.iterations)
-    return [(i, float(h.f[i]), float(h.violation[i]), float(h.kkt[i])) for i in range(k + 1)
-            if np.isfinite(float(h.f[i]))]
+    return [(i, float(f[i]), float(v[i]), float(kkt[i])) for i in range(k + 1)
+            if np.isfinite(f[i])]
 
 
 def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:

@@ -10,6 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host_arrays import to_device
+
 
 class SparsityPattern(eqx.Module):
     """Nonzero structure of an `n × n` matrix assembled from element blocks.
@@ -53,11 +55,11 @@ def sparsity_pattern(element_dofs, n) -> SparsityPattern:
     uniq, inv = np.unique(keys, return_inverse=True)
     inv = inv.reshape(-1)
     return SparsityPattern(
-        rows=jnp.asarray(uniq // n, dtype=jnp.int32),
-        cols=jnp.asarray(uniq % n, dtype=jnp.int32),
-        scatter=jnp.asarray(inv[: M * k * k].reshape(M, k, k), dtype=jnp.int32),
-        diag=jnp.asarray(inv[M * k * k:], dtype=jnp.int32),
-        element_dofs=jnp.asarray(ed, dtype=jnp.int32),
+        rows=to_device(uniq // n, np.int32),
+        cols=to_device(uniq % n, np.int32),
+        scatter=to_device(inv[: M * k * k].reshape(M, k, k), np.int32),
+        diag=to_device(inv[M * k * k:], np.int32),
+        element_dofs=to_device(ed, np.int32),
         n=int(n),
     )
 

@@ -5,6 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host_arrays import to_device
+
 
 class MeshError(ValueError):
     """A mesh is degenerate, non-manifold, inconsistently oriented, or otherwise unusable."""
@@ -54,14 +56,14 @@ class TriMesh(eqx.Module):
             for k, v in sets.items():  # checked in NumPy: eager jnp reductions compile one by one
                 if v.size and (int(v.min()) < 0 or int(v.max()) >= n):
                     raise MeshError(f"{kind} set {k!r} has indices outside [0, {n})")
-        ns = {k: jnp.asarray(v) for k, v in ns.items()}
-        es = {k: jnp.asarray(v) for k, v in es.items()}
+        ns = {k: to_device(v) for k, v in ns.items()}  # no `stage` program per set size
+        es = {k: to_device(v) for k, v in es.items()}
         return cls(
-            points=jnp.asarray(points),
-            triangles=jnp.asarray(triangles.astype(np.int32)),
+            points=to_device(points),
+            triangles=to_device(triangles, np.int32),
             node_sets=ns,
             element_sets=es,
-            uv=None if uv is None else jnp.asarray(np.asarray(uv, dtype=float)),
+            uv=None if uv is None else to_device(uv, float),
             closed=closed,
         )
 

@@ -60,6 +60,11 @@ class Stopping(eqx.Module):
         return self.converged(state) | (state.iteration >= self.max_iter) | failed
 
 
+@eqx.filter_jit  # the host loop's test: one program, not one per operation and iteration
+def _done(stop: Stopping, state: OptState):
+    return stop.done(state)
+
+
 class Solution(eqx.Module):
     """Result of a driver: `x (n,)`, `f`, `g (m,)`, `kkt`, `iterations`, `n_evals`,
     `converged` (a stopping tolerance was met, as opposed to the iteration cap or a non-finite
@@ -165,7 +170,7 @@ def run_host(opt: AbstractOptimiser, fun: Callable, x0, lower=None, upper=None,
         save_pytree(checkpoint, s, {**(metadata or {}), "iteration": int(s.iteration),
                                     "method": type(opt).__name__})
 
-    while not bool(stop.done(state)):
+    while not bool(_done(stop, state)):
         k0 = int(state.iteration)
         state = step(fun, state)
         k = int(state.iteration)

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..mesh import TriMesh
+from .._host_arrays import to_device
 
 #: Node-set names of the clamped base and the tip ring, closed tube first, open cylinder second.
 CLAMPED_SETS = ("clamped", "bottom")
@@ -124,7 +125,7 @@ def sections(mesh: TriMesh) -> Sections:
     for k, zk in enumerate(levels):
         idx = np.flatnonzero(wall & (z == zk))
         W[k, idx] = 1.0 / len(idx)
-    return Sections(jnp.asarray(W), jnp.asarray(levels - levels[0]))
+    return Sections(to_device(W), to_device(levels - levels[0]))
 
 
 def section_ring(points, sections: Sections, s) -> np.ndarray:
