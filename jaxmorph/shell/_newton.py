@@ -69,6 +69,7 @@ def free_residual(model: ShellModel, state: ShellState, params: ShellParams, lam
                      residual(model, state, params, lam, delta, **_prepared(prepared)))
 
 
+@eqx.filter_jit  # once per solve and mesh: one program, not one per operation
 def floor_weights(model: ShellModel, params: ShellParams):
     """`(5N,)` magnitudes `h` of the round-off floor `eps · |K| h`: the largest edge length
     (mm) of a node's triangles on its translations, 1 (a unit director) on its rotations."""

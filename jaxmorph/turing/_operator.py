@@ -17,6 +17,8 @@ contiguous over the nodes (2.5× faster than node-major on CPU, measured at 1e5 
 All lengths inside the operator are model units (mesh mm / `TuringModel.length_unit`).
 """
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -198,21 +200,33 @@ def surface_operator(geometry, orientation, model: TuringModel = TuringModel()) 
     **Returns:** `SurfaceOperator` in model units.
     """
     n = int(geometry.n_nodes)
-    corners = jnp.asarray(geometry.element_points(), dtype=jnp.float64) / model.length_unit
     triangles = np.asarray(geometry.triangles)
     nbr, pos, width = padded_layout(triangles, n)
     a_nodes = _nodal_tensors(orientation, n)
     D_coef = jnp.asarray(model.diffusion.coefficients(), dtype=jnp.float64)
     tri = jnp.asarray(triangles, dtype=jnp.int32)
-    Ke, grads, areas, normals, at = assemble_stiffness(corners, a_nodes, tri, D_coef)
+    corners = jnp.asarray(geometry.element_points(), dtype=jnp.float64) / model.length_unit
+    stiff, grads, areas, normals, at = _assembled(corners, tri, a_nodes, D_coef,
+                                                  jnp.asarray(pos), n, width)
     if np.any(np.asarray(areas) <= 0):
         raise ValueError("geometry has degenerate (zero-area) triangles")
-    stiff = jnp.zeros((2, n * width)).at[:, jnp.asarray(pos).reshape(-1)].add(Ke.reshape(2, -1))
+    # eager, as it always was: inside the program XLA fuses the division into the scatter and
+    # the lumped masses move by an ulp, and with them every pattern
     mass = jnp.zeros(n).at[tri.reshape(-1)].add(jnp.repeat(areas / 3.0, 3))
-    return SurfaceOperator(jnp.asarray(nbr.T), jnp.swapaxes(stiff.reshape(2, n, width), 1, 2),
-                           mass, tri, grads, areas, normals, at,
+    return SurfaceOperator(jnp.asarray(nbr.T), stiff, mass, tri, grads, areas, normals, at,
                            jnp.asarray(choose_order(nbr.T, candidate_orders(nbr.T, _concrete_uv(
                                geometry))), jnp.int32))
+
+
+@functools.partial(jax.jit, static_argnames=("n", "width"))
+def _assembled(corners, tri, a_nodes, D_coef, pos, n, width):
+    """The operator's arrays from the triangles' `corners` `(M, 3, 3)` (model units; a
+    periodic grid's unwrapped), `tri` `(M, 3)` and the nodal tensors: `(stiff (2, width, N), grads, areas, normals, at)` in model units.
+    One program (built eagerly, its dozen operations compiled one by one for every new mesh:
+    the pattern stage meets several)."""
+    Ke, grads, areas, normals, at = assemble_stiffness(corners, a_nodes, tri, D_coef)
+    stiff = jnp.zeros((2, n * width)).at[:, pos.reshape(-1)].add(Ke.reshape(2, -1))
+    return jnp.swapaxes(stiff.reshape(2, n, width), 1, 2), grads, areas, normals, at
 
 
 def _concrete_uv(geometry):
