@@ -25,7 +25,6 @@ import platform
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import jax
@@ -36,6 +35,8 @@ import numpy as np
 import jaxmorph  # noqa: F401  (float64)
 from jaxmorph import mesh as M
 from jaxmorph import turing as T
+
+from bench_turing import interleaved_best  # noqa: E402  (this folder: run as a script)
 
 KIN = T.Kinetics()
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,18 +67,6 @@ def load_revision(rev: str, tmp: Path):
     if not ok:
         raise RuntimeError(f"revision {rev}'s kernel did not build: {why}")
     return mod
-
-
-def interleaved(runs: dict, reps: int) -> dict:
-    """`{name: (best wall s, best CPU s)}` of the callables, called in turn `reps` times."""
-    best = {k: (np.inf, np.inf) for k in runs}
-    for _ in range(reps):
-        for k, fn in runs.items():
-            t0, c0 = time.perf_counter(), time.process_time()
-            fn()
-            w, c = time.perf_counter() - t0, time.process_time() - c0
-            best[k] = (min(best[k][0], w), min(best[k][1], c))
-    return best
 
 
 def tube_case(nc, diagonals, subdivide=0):
@@ -135,7 +124,7 @@ def main():
                 fo = jax.jit(lambda x, b: old.explicit_steps(b, x, steps)[0])
                 err = float(jnp.abs(fn(x0, bn) - fo(x0, bo)).max())
                 fo(x0, bs).block_until_ready()
-                t = interleaved({"new": lambda: fn(x0, bn).block_until_ready(),
+                t = interleaved_best({"new": lambda: fn(x0, bn).block_until_ready(),
                                  "old": lambda: fo(x0, bo).block_until_ready(),
                                  "same": lambda: fo(x0, bs).block_until_ready()}, args.reps)
                 ns = {k: tuple(1e9 * v / steps / m.n_nodes for v in t[k]) for k in t}
@@ -155,7 +144,7 @@ def main():
             f = jax.jit(lambda x, b: T.explicit_steps(b, x, steps)[0])
             for b in layouts.values():
                 f(x0, b).block_until_ready()
-            t = interleaved({lv: (lambda b=b: f(x0, b).block_until_ready())
+            t = interleaved_best({lv: (lambda b=b: f(x0, b).block_until_ready())
                              for lv, b in layouts.items()}, args.reps)
             print(f"{diagonals:>9} " + " ".join(
                 f"{1e9 * t[lv][1] / steps / m.n_nodes:>10.2f}" for lv in args.levels), flush=True)
