@@ -36,6 +36,7 @@ import numpy as np
 
 from .. import io, linalg, materials, optim, shell, tube
 from .. import sensitivity as S
+from .._host_arrays import to_device
 from .._interrupt import SOLVE_ERRORS, first_line, is_interrupt, is_solve_failure
 from ._filter import helmholtz_filter
 from ._objectives import (CurveDistance, LengthChange, Scaled, SectionTangents, TipPosition,
@@ -429,7 +430,7 @@ class DesignEvaluator:
         otherwise."""
         if not self.constrained:
             n = self.n_nodes * self.n_vars
-            return jnp.asarray(np.zeros((0,))), jnp.asarray(np.zeros((0, n)))
+            return to_device(np.zeros((0,))), to_device(np.zeros((0, n)))  # no compile
         with self._on_device():
             return self._cons(self.parameterisation, self.filtered(self._commit(x)),
                               self.built.frames, self.filter)

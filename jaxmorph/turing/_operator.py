@@ -221,9 +221,9 @@ def surface_operator(geometry, orientation, model: TuringModel = TuringModel()) 
 @functools.partial(jax.jit, static_argnames=("n", "width"))
 def _assembled(corners, tri, a_nodes, D_coef, pos, n, width):
     """The operator's arrays from the triangles' `corners` `(M, 3, 3)` (model units; a
-    periodic grid's unwrapped), `tri` `(M, 3)` and the nodal tensors: `(stiff (2, width, N), grads, areas, normals, at)` in model units.
-    One program (built eagerly, its dozen operations compiled one by one for every new mesh:
-    the pattern stage meets several)."""
+    periodic grid's unwrapped), `tri` `(M, 3)` and the nodal tensors: `(stiff (2, width, N),
+    grads, areas, normals, at)` in model units. One program (built eagerly, its dozen
+    operations compiled one by one for every new mesh: the pattern stage meets several)."""
     Ke, grads, areas, normals, at = assemble_stiffness(corners, a_nodes, tri, D_coef)
     stiff = jnp.zeros((2, n * width)).at[:, pos.reshape(-1)].add(Ke.reshape(2, -1))
     return jnp.swapaxes(stiff.reshape(2, n, width), 1, 2), grads, areas, normals, at
