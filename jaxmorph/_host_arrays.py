@@ -16,3 +16,19 @@ def to_device(x, dtype=None) -> jax.Array:
     """`np.asarray(x, dtype)` placed on the default device (uncommitted), with no compilation.
     For concrete host data only (not tracers)."""
     return jax.device_put(np.asarray(x, dtype=dtype))
+
+
+def traced(*xs) -> bool:
+    """Whether any leaf of `xs` is a tracer (inside `jit`, `grad`, `vmap`, …)."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
+
+
+def as_float(x) -> jax.Array:
+    """`jnp.asarray(x, float)` that compiles nothing for host data (Python or NumPy numbers,
+    concrete arrays); tracers go through `jnp.asarray`."""
+    if traced(x):
+        aval = jax.typeof(x)
+        if aval.dtype == np.float64 and not aval.weak_type:
+            return x  # jnp.asarray would still run (and, eagerly, compile) a conversion
+        return jax.numpy.asarray(x, dtype=float)
+    return to_device(x, float)

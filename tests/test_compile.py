@@ -137,7 +137,7 @@ def test_host_side_constructors_compile_nothing(caplog):
     values and dtypes."""
     import numpy as np
 
-    from jaxmorph import linalg, mesh, tube
+    from jaxmorph import linalg, materials, mesh, tube
     from jaxmorph._host_arrays import to_device
 
     jax.clear_caches()
@@ -148,6 +148,9 @@ def test_host_side_constructors_compile_nothing(caplog):
         sec = tube.sections(m)
         dofs = (6 * np.asarray(m.triangles)[:, :, None] + np.arange(6)).reshape(-1, 18)
         pat = linalg.sparsity_pattern(dofs, 6 * m.n_nodes)
+        tb = tube.Tube.from_mesh(m)
+        comp = materials.rule_of_mixtures(111.0, 0.9, 0.45)  # the constants: host arithmetic
+        nh = materials.NeoHookean(0.3, 0.7)
     finally:
         jax.config.update("jax_log_compiles", False)
     compiled = [r.getMessage()[:120] for r in caplog.records
@@ -155,7 +158,58 @@ def test_host_side_constructors_compile_nothing(caplog):
     assert compiled == []
     assert m.triangles.dtype == jnp.int32 and m.points.dtype == jnp.float64
     assert sec.weights.shape[1] == m.n_nodes and pat.rows.dtype == jnp.int32
+    assert tb.tip_ring.dtype == jnp.int32 and nh.C10.dtype == jnp.float64
+    # the same IEEE operations as eager jnp: the same bits
+    E1 = jnp.asarray(0.45) * 111.0 + (1.0 - jnp.asarray(0.45)) * 0.9
+    E2 = 1.0 / (jnp.asarray(0.45) / 111.0 + (1.0 - jnp.asarray(0.45)) / 0.9)
+    nu21 = 0.49 * E2 / E1
+    assert float(comp.E1) == float(E1) and float(comp.E2) == float(E2)
+    assert float(comp.G12) == float(E2 / (2.0 * (1.0 + nu21)))
     x = np.arange(6, dtype=np.int64).reshape(2, 3)
     for dtype in (None, np.int32, float):
         a, b = to_device(x, dtype), jnp.asarray(x, dtype=dtype)
         assert a.dtype == b.dtype and bool(jnp.all(a == b))
+
+
+def test_material_constants_stay_differentiable():
+    """The host arithmetic of `rule_of_mixtures` is for concrete numbers only: traced moduli
+    (a sweep's `vmap`, a gradient) take the jnp path. dE2/dEm = E2² (1 − Vf)/Em² (Eq. S4)."""
+    from jaxmorph import materials
+
+    Ef, Em, Vf = 122.0, 0.7, 0.5
+    g = jax.grad(lambda e: materials.rule_of_mixtures(Ef, e, Vf).E2)(Em)
+    E2 = 1.0 / (Vf / Ef + (1.0 - Vf) / Em)
+    assert abs(float(g) - E2**2 * (1.0 - Vf) / Em**2) < 1e-12 * E2**2 / Em**2
+    E1 = jax.vmap(lambda v: materials.rule_of_mixtures(Ef, Em, v).E1)(jnp.array([0.2, 0.6]))
+    assert jnp.allclose(E1, jnp.array([0.2, 0.6]) * Ef + (1 - jnp.array([0.2, 0.6])) * Em,
+                        rtol=1e-15, atol=0)
+    C10 = jax.grad(lambda c: materials.NeoHookean(c, 0.2).C10 * 3.0)(0.5)
+    assert float(C10) == 3.0
+
+
+def test_an_eager_gradient_traces_the_newton_solve_once(monkeypatch):
+    """`jax.grad` of an objective through `sensitivity.equilibrium` (the README example) traces
+    the custom VJP's primal and its forward rule; both reach the solve through one jitted
+    function, so the Newton loops are traced once (they were traced twice: ≈ 1 s of the
+    example's cached run)."""
+    from jaxmorph import materials, mesh, newton, sensitivity, shell
+    from jaxmorph.design import NodeDisplacement, orientation
+
+    calls = []
+    solve = newton.solve
+    monkeypatch.setattr(newton, "solve", lambda *a, **k: calls.append(1) or solve(*a, **k))
+    jax.clear_caches()
+    m = mesh.closed_tube(21.0, 3.0, 6)
+    model = shell.ShellModel.build(m, [shell.clamped("clamped")])
+    frames, par = mesh.node_frames(m), orientation("angle")
+    law = shell.StVenantKirchhoff(materials.rule_of_mixtures())
+    tip = NodeDisplacement(m, "tip_center", (1.0, 0.0, 0.0))
+
+    def J(theta):
+        params = model.init_params(law, thickness=0.4, a=par.tensor(theta[:, None], frames),
+                                   pressure=0.02)
+        return tip(sensitivity.equilibrium(params, model), params)
+
+    jaxpr = jax.make_jaxpr(jax.grad(J))(jnp.full(m.n_nodes, 0.3))
+    assert len(calls) == 1
+    assert jaxpr.out_avals[0].shape == (m.n_nodes,)

@@ -20,11 +20,11 @@ def _nodes(mesh: TriMesh, nodes):
     if isinstance(nodes, str):
         if nodes not in mesh.node_sets:
             raise ValueError(f"unknown node set {nodes!r}; the mesh has {sorted(mesh.node_sets)}")
-        return jnp.asarray(mesh.node_sets[nodes])
+        return to_device(mesh.node_sets[nodes])
     idx = np.atleast_1d(np.asarray(nodes))
     if idx.size == 0 or idx.min() < 0 or idx.max() >= mesh.n_nodes:
         raise ValueError(f"node indices must be non-empty and lie in [0, {mesh.n_nodes})")
-    return jnp.asarray(idx, dtype=jnp.int32)
+    return to_device(idx, np.int32)
 
 
 class NodeDisplacement(eqx.Module):
@@ -40,6 +40,7 @@ class NodeDisplacement(eqx.Module):
             raise ValueError(f"direction must be a non-zero 3-vector, got {direction!r}")
         self.direction = to_device(d / np.linalg.norm(d))
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         u = state.x[self.nodes] - params.X[self.nodes]
         return jnp.mean(u @ self.direction)
@@ -54,6 +55,7 @@ class NodeDistance(eqx.Module):
     def __init__(self, mesh: TriMesh, first, second):
         self.first, self.second = _nodes(mesh, first), _nodes(mesh, second)
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         d = jnp.mean(state.x[self.first], 0) - jnp.mean(state.x[self.second], 0)
         return jnp.sqrt(jnp.sum(d * d))
@@ -73,6 +75,7 @@ class TargetPositions(eqx.Module):
             raise ValueError(f"target must have shape ({self.nodes.shape[0]}, 3), got {t.shape}")
         self.target = to_device(t)
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         r = state.x[self.nodes] - self.target
         return 0.5 * jnp.mean(jnp.sum(r * r, axis=1))
@@ -88,6 +91,7 @@ class EnclosedVolume(eqx.Module):
             raise ValueError("EnclosedVolume needs a closed mesh")
         self.triangles = mesh.triangles
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         x = state.x[self.triangles]
         return jnp.sum(jnp.einsum("ei,ei->e", x[:, 0], jnp.cross(x[:, 1], x[:, 2]))) / 6.0
@@ -115,6 +119,7 @@ class TargetDisplacements(eqx.Module):
         self.target = to_device(t)
         self.mask = to_device(np.isin(np.arange(3), comps).astype(float))
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         r = (state.x[self.nodes] - params.X[self.nodes] - self.target) * self.mask
         return 0.5 * jnp.mean(jnp.sum(r * r, axis=1))
@@ -143,6 +148,7 @@ class CentrelineTarget(eqx.Module):
         """`(K, 3)` section centroids of node positions `x` `(N, 3)`."""
         return self.weights @ x
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         r = self.centroids(state.x) - self.target
         return 0.5 * jnp.mean(jnp.sum(r * r, axis=1))
@@ -154,6 +160,7 @@ class Scaled(eqx.Module):
     objective: eqx.Module
     scale: float
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         return self.scale * self.objective(state, params)
 
@@ -206,6 +213,7 @@ class CurveDistance(eqx.Module):
         d2 = _segment_distances2(self.weights @ x, self.curve[:-1], self.curve[1:])
         return jnp.sqrt(jnp.min(d2, axis=1))
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         d2 = _segment_distances2(self.weights @ state.x, self.curve[:-1], self.curve[1:])
         return 0.5 * jnp.mean(jnp.min(d2, axis=1))
@@ -225,6 +233,7 @@ class TipPosition(eqx.Module):
             raise ValueError(f"weights must be (N,) and target (3,); got {w.shape}, {t.shape}")
         self.weights, self.target = to_device(w), to_device(t)
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         r = self.weights @ state.x - self.target
         return 0.5 * jnp.sum(r * r)
@@ -253,6 +262,7 @@ class TipTangent(eqx.Module):
         """Angle (degrees) between the tip section's normal and the target tangent."""
         return jnp.degrees(angle_between(section_normal(x, self.ring), self.target))
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         r = section_normal(state.x, self.ring) - self.target
         return 0.5 * self.scale ** 2 * jnp.sum(r * r)
@@ -300,6 +310,7 @@ class SectionTangents(eqx.Module):
         n, t = self._normals_and_targets(x)
         return jnp.degrees(jax.vmap(angle_between)(n, t))
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         n, t = self._normals_and_targets(state.x)
         return 0.5 * self.scale ** 2 * jnp.mean(jnp.sum((n - t) ** 2, axis=1))
@@ -322,6 +333,7 @@ class LengthChange(eqx.Module):
         """`Λ` (mm) of node positions `x` `(N, 3)`."""
         return jnp.sum(jnp.linalg.norm(jnp.diff(self.weights @ x, axis=0), axis=1))
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         return 0.5 * (self.length(state.x) - self.target) ** 2
 
@@ -347,6 +359,7 @@ class TipTwist(eqx.Module):
         local = jnp.arange(self.ring.shape[0])
         return twist_angle(x[self.ring], self.reference, local, degrees=False)
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         return self.scale ** 2 * (1.0 - jnp.cos(self.angle(state.x) - self.target))
 
@@ -370,6 +383,7 @@ class WeightedSum(eqx.Module):
     def parts(self, state, params) -> dict:
         return {k: t(state, params) for k, t in zip(self.names, self.terms)}
 
+    @eqx.filter_jit
     def __call__(self, state, params):
         return sum(w * t(state, params) for w, t in zip(self.weights, self.terms))
 

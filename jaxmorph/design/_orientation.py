@@ -90,6 +90,7 @@ class TensorComponents(AbstractOrientation):
             a = a.at[:, i, j].set(x[:, k]).at[:, j, i].set(x[:, k])
         return a
 
+    @eqx.filter_jit  # eager calls (e.g. under an eager `jax.grad`): one program, not one per op
     def tensor(self, x, frames):
         a = self._raw(x)
         if self.project:
@@ -146,6 +147,7 @@ class ProjectedTensor(AbstractOrientation):
         q = lambda u, v: jnp.einsum("ni,nij,nj->n", u, a, v)  # noqa: E731
         return jnp.stack([q(e1, e1) - q(e2, e2), 2.0 * q(e1, e2)], axis=1)
 
+    @eqx.filter_jit  # eager calls (e.g. under an eager `jax.grad`): one program, not one per op
     def tensor(self, x, frames):
         return DoubleAngle(self.eps).tensor(self._double_angle(x, frames), frames)
 
@@ -178,6 +180,7 @@ class InPlaneVector(AbstractOrientation):
     def _n(self, x, frames):
         return x[:, :1] * frames[:, 0] + x[:, 1:2] * frames[:, 1]
 
+    @eqx.filter_jit  # eager calls (e.g. under an eager `jax.grad`): one program, not one per op
     def tensor(self, x, frames):
         n = self._n(x, frames)
         s = jnp.sum(n * n, axis=1) + self.eps**2
@@ -211,6 +214,7 @@ class DoubleAngle(AbstractOrientation):
     def n_vars(self):
         return 2
 
+    @eqx.filter_jit  # eager calls (e.g. under an eager `jax.grad`): one program, not one per op
     def tensor(self, x, frames):
         e1, e2 = frames[:, 0], frames[:, 1]
         o = lambda u, v: jnp.einsum("ni,nj->nij", u, v)
@@ -241,6 +245,7 @@ class Angle(AbstractOrientation):
     def n_vars(self):
         return 1
 
+    @eqx.filter_jit  # eager calls (e.g. under an eager `jax.grad`): one program, not one per op
     def tensor(self, x, frames):
         n = jnp.cos(x[:, :1]) * frames[:, 0] + jnp.sin(x[:, :1]) * frames[:, 1]
         return jnp.einsum("ni,nj->nij", n, n)

@@ -106,10 +106,10 @@ def design_setup(problem: DesignProblem, solver=None) -> DesignSetup:
     if problem.design["initial"].startswith("bending"):  # the two-sided layout along the target
         from ._problem import bending_start
 
-        theta = jnp.asarray(bending_start(problem.objective, problem.geometry["length"], m.points,
-                                          mirror=problem.design["initial"] == "bending-mirror"))
+        theta = to_device(bending_start(problem.objective, problem.geometry["length"], m.points,
+                                        mirror=problem.design["initial"] == "bending-mirror"))
     else:
-        theta = jnp.full((N,), np.radians(problem.design["initial_angle_deg"]))
+        theta = to_device(np.full((N,), np.radians(problem.design["initial_angle_deg"])))
     lower, upper, x0 = _bounds_and_start(par, N, theta, b.frames)
     return DesignSetup(b, model, params, solver, par, filt, options, N, k, lower, upper, x0)
 
@@ -324,7 +324,7 @@ class DesignEvaluator:
         guess, warm = self.guess
         try:
             st, fact, its = self._forward(a, self.params, self.model, self.solver, self.options,
-                                          guess, jnp.asarray(warm and self.warm_start))
+                                          guess, to_device(warm and self.warm_start))
         except Exception as e:  # noqa: BLE001 - only failed equilibria are retried
             if is_interrupt(e) or not is_solve_failure(e):
                 raise
@@ -890,7 +890,7 @@ def write_outputs(problem, ev, x, st, st0, sol, f0, f, out, seconds) -> dict:
     m = ev.built.mesh
     a = np.asarray(ev.tensor(x))
     fibre = np.asarray(ev.fibre(x))
-    defect = np.asarray(rank_one_defect(jnp.asarray(a)))
+    defect = np.asarray(rank_one_defect(to_device(a)))
     frames = np.asarray(ev.built.frames)
     theta = np.degrees(np.arctan2(np.einsum("ni,ni->n", fibre, frames[:, 1]),
                                   np.einsum("ni,ni->n", fibre, frames[:, 0])))

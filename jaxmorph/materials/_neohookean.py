@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from .._checks import check_positive
+from .._host_arrays import as_float
 
 
 class NeoHookean(eqx.Module):
@@ -17,8 +18,8 @@ class NeoHookean(eqx.Module):
     D1: jax.Array
 
     def __init__(self, C10, D1):
-        self.C10 = jnp.asarray(C10, dtype=float)
-        self.D1 = jnp.asarray(D1, dtype=float)
+        self.C10 = as_float(C10)
+        self.D1 = as_float(D1)
 
     def __check_init__(self):
         check_positive("C10", self.C10, "NeoHookean: ")

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import check_positive, check_range, concrete
+from .._host_arrays import as_float, traced
 
 VOIGT_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 _VOIGT_INDEX = np.array([[0, 5, 4], [5, 1, 3], [4, 3, 2]])
@@ -62,12 +63,15 @@ def from_engineering(E1, E2, nu12, nu23=None, G12=None):
     `nu23` defaults to `nu12` (fibre and matrix share one Poisson's ratio, as in the seed), and
     `G12` defaults to `E2 / (2 (1 + nu21))` with `nu21 = nu12 E2 / E1` (Eq. S3).
     """
-    E1, E2, nu12 = (jnp.asarray(x, dtype=float) for x in (E1, E2, nu12))
-    nu23 = nu12 if nu23 is None else jnp.asarray(nu23, dtype=float)
+    # Host numbers in NumPy (the same IEEE operations as eager jnp, without compiling a
+    # program per operation); traced ones in jnp.
+    xp = jnp if traced(E1, E2, nu12, nu23, G12) else np
+    E1, E2, nu12 = (xp.asarray(x, dtype=float) for x in (E1, E2, nu12))
+    nu23 = nu12 if nu23 is None else xp.asarray(nu23, dtype=float)
     if G12 is None:
         nu21 = nu12 * E2 / E1
         G12 = E2 / (2.0 * (1.0 + nu21))
-    return TransverselyIsotropic(E1, E2, nu12, nu23, jnp.asarray(G12, dtype=float))
+    return TransverselyIsotropic(*(as_float(x) for x in (E1, E2, nu12, nu23, G12)))
 
 
 def rule_of_mixtures(Ef=122.0, Em=0.7, Vf=0.5, nu=0.49):
@@ -80,7 +84,8 @@ def rule_of_mixtures(Ef=122.0, Em=0.7, Vf=0.5, nu=0.49):
     check_positive("Ef", Ef, "rule_of_mixtures: ")
     check_positive("Em", Em, "rule_of_mixtures: ")
     check_range("Vf", Vf, 0.0, 1.0, "rule_of_mixtures: ")
-    Ef, Em, Vf = (jnp.asarray(x, dtype=float) for x in (Ef, Em, Vf))
+    xp = jnp if traced(Ef, Em, Vf) else np  # as in `from_engineering`
+    Ef, Em, Vf = (xp.asarray(x, dtype=float) for x in (Ef, Em, Vf))
     E1 = Vf * Ef + (1.0 - Vf) * Em
     E2 = 1.0 / (Vf / Ef + (1.0 - Vf) / Em)
     return from_engineering(E1, E2, nu)

@@ -80,6 +80,7 @@ class Solution(eqx.Module):
     state: OptState
 
 
+@eqx.filter_jit  # also called eagerly by the host loop: one program, not one per operation
 def _solution(state: OptState, stop: Stopping) -> Solution:
     return Solution(state.x, state.ev.f, state.ev.g, state.kkt, state.iteration, state.n_evals,
                     stop.converged(state), state)

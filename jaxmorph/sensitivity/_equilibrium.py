@@ -103,6 +103,10 @@ def _forward(params, model, solver, opts, guess=None, use_guess=True):
 
 def _forward_prepared(params, model, solver, opts, guess=None, use_guess=True):
     """`_forward`, also returning the prepared element data of the solve."""
+    return _forward_prepared_jit(params, model, solver, opts, guess, use_guess)
+
+
+def _forward_prepared_body(params, model, solver, opts, guess, use_guess):
     problem = ShellProblem.of(model, params, solver, opts.max_rotation)
     s0 = model.initial_state(params)
     one = jnp.asarray(1.0)
@@ -120,6 +124,13 @@ def _forward_prepared(params, model, solver, opts, guess=None, use_guess=True):
     ok = sol.result == newton.RESULTS.successful
     return sol.state, EquilibriumInfo(sol.steps, sol.cutbacks, sol.iterations, sol.residual, ok,
                                       sol.result), problem.prepared
+
+
+# One traced program for the solve, shared by `_equilibrium`'s primal and its forward rule: under
+# `jit` a custom VJP traces both (the primal when the outer function is traced, the forward rule
+# when it is differentiated), and each was a whole trace of the Newton loops (≈ 1 s of the README
+# example's 2 s of tracing). Nested in the caller's program; the same values.
+_forward_prepared_jit = eqx.filter_jit(_forward_prepared_body)
 
 
 def equilibrium_with_info(params: ShellParams, model: ShellModel, solver=None,

@@ -36,6 +36,7 @@ from typing import ClassVar
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._checks import check_range
 from ..materials import SOFT, STIFF, NeoHookean
@@ -43,7 +44,7 @@ from ._materials import AbstractShellMaterial, shell_strain_vector, shell_voigt_
 
 from ._neohookean import NeoHookeanShell
 
-_JUMP = jnp.array([1, 2, 4])  # E_nn, γ_tn, γ_n3 of (E_tt, E_nn, γ_tn, γ_t3, γ_n3)
+_JUMP = np.array([1, 2, 4])  # E_nn, γ_tn, γ_n3 of (E_tt, E_nn, γ_tn, γ_t3, γ_n3)
 _HALVINGS = 20  # step halvings tried per damped Newton step of the jump
 _FINAL_STEP = 1e-10  # the differentiated last step is taken when |dΔ| ≤ this (1 + |Δ|)
 

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import linalg
+from .._host_arrays import as_float, to_device
 from ..mesh import TriMesh, frames_from_normals, node_normals, triangle_areas
 from ._element import (
     element_energy_gradient_hessian,
@@ -313,8 +314,8 @@ class ShellModel(eqx.Module):
             i = int(np.flatnonzero(flat)[0])
             raise ValueError(f"a symmetry plane normal is parallel to the director at node {i}: "
                              "the surface must cross its symmetry planes")
-        V = _project_directors(V, sym_n)
-        frames = np.asarray(frames_from_normals(jnp.asarray(V), jnp.asarray(ref)))
+        V = _project_directors(to_device(V), to_device(sym_n))
+        frames = np.asarray(frames_from_normals(V, to_device(ref)))
         for i, axes in enumerate(sym_lists):
             for ax in axes:
                 c = np.cross(frames[i, 2], np.eye(3)[ax])
@@ -334,10 +335,10 @@ class ShellModel(eqx.Module):
         return cls(
             mesh=mesh,
             pattern=pattern,
-            fixed=jnp.asarray(fixed.reshape(-1)),
-            prescribed=jnp.asarray(presc),
-            triad_reference=jnp.asarray(ref),
-            symmetry_normal=jnp.asarray(sym_n),
+            fixed=to_device(fixed.reshape(-1)),
+            prescribed=to_device(presc),
+            triad_reference=to_device(ref),
+            symmetry_normal=to_device(sym_n),
             closed=bool(mesh.closed if closed is None else closed),
             element=element,
         )
@@ -359,7 +360,9 @@ class ShellModel(eqx.Module):
             raise ValueError("thickness must be finite and > 0")
         if a is None:
             a = np.eye(3) / 3.0
-        a = jnp.broadcast_to(jnp.asarray(a, jnp.float64), (N, 3, 3))
+        a = as_float(a)
+        if a.shape != (N, 3, 3):
+            a = jnp.broadcast_to(a, (N, 3, 3))
         if directors is None:
             # jnp, not NumPy: `init_params` may run inside a user's `jax.jit` (the README example)
             V = _project_directors(node_normals(self.mesh), self.symmetry_normal)
@@ -370,12 +373,12 @@ class ShellModel(eqx.Module):
         return ShellParams(
             X=jnp.asarray(self.mesh.points, jnp.float64),
             V=jnp.asarray(V),
-            thickness=jnp.asarray(t),
+            thickness=to_device(t),
             a=a,
             material=material,
-            pressure=jnp.asarray(pressure, jnp.float64),
-            forces=jnp.asarray(z if forces is None else forces, jnp.float64),
-            moments=jnp.asarray(z if moments is None else moments, jnp.float64),
+            pressure=as_float(pressure),
+            forces=to_device(z) if forces is None else jnp.asarray(forces, jnp.float64),
+            moments=to_device(z) if moments is None else jnp.asarray(moments, jnp.float64),
         )
 
     def initial_state(self, params: ShellParams) -> ShellState:
@@ -383,6 +386,7 @@ class ShellModel(eqx.Module):
         return ShellState(x=params.X, triads=frames_from_normals(params.V, self.triad_reference))
 
 
+@jax.jit
 def _project_directors(V, sym_n):
     """Remove the components of the directors along the symmetry-plane normals (one-sided node
     normals at a symmetry edge would otherwise tilt out of the plane)."""

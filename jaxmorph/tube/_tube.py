@@ -135,7 +135,7 @@ def section_ring(points, sections: Sections, s) -> np.ndarray:
     measured apart (`jaxmorph design`'s summary: `bend_first_half_deg`,
     `bend_second_half_deg`)."""
     k = int(np.argmin(np.abs(np.asarray(sections.s) - float(s))))
-    return order_ring(points, np.flatnonzero(np.asarray(sections.weights[k])))
+    return order_ring(points, np.flatnonzero(np.asarray(sections.weights)[k]))
 
 
 def section_normal(x, ring):
@@ -216,9 +216,8 @@ class Tube(eqx.Module):
 
     @classmethod
     def from_mesh(cls, mesh: TriMesh) -> "Tube":
-        return cls(jnp.asarray(clamped_nodes(mesh), jnp.int32),
-                   jnp.asarray(tip_ring(mesh), jnp.int32),
-                   jnp.asarray(base_ring(mesh), jnp.int32), sections(mesh))
+        return cls(to_device(clamped_nodes(mesh), np.int32), to_device(tip_ring(mesh), np.int32),
+                   to_device(base_ring(mesh), np.int32), sections(mesh))
 
     def bend_angle(self, x, x0, degrees=True):
         return bend_angle(x, x0, self.tip_ring, degrees=degrees)
