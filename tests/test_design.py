@@ -566,3 +566,18 @@ objective = { angle_deg = 75.0 }
     batch.write_text('[load]\npressure_kpa = 3.0\n')
     assert cli_main(["design", "c-shape", "--batch", str(batch), "-o", str(tmp_path / "x")]) == 1
     assert "[[variant]] tables only" in capsys.readouterr().err
+
+
+def test_issue13_benchmark_config_is_the_former_quick_case():
+    """`benchmarks/issue13_quick_c.toml` (`bench_quick_design.py` times it beside a4a5430) is
+    that revision's quick C: the same problem fields, and the same objective at the start
+    design as a4a5430 computed there (48.1064772943745, its history.csv)."""
+    from pathlib import Path
+
+    p = design.load_problem(Path(__file__).resolve().parents[1] / "benchmarks"
+                            / "issue13_quick_c.toml")
+    assert (p.geometry["length"], p.geometry["radius"], p.geometry["n_circ"]) == (40.0, 5.0, 8)
+    assert p.objective["match"] == "arc_length" and p.optimiser["max_iter"] == 6
+    assert p.newton["n_steps"] == 3 and p.newton["max_rotation"] == float("inf")
+    ev = design.DesignEvaluator(p)
+    assert abs(float(ev.value(ev.x0)) / 48.1064772943745 - 1.0) < 1e-10
