@@ -77,8 +77,7 @@ class TriMesh(eqx.Module):
 
     def element_points(self, points=None) -> jax.Array:
         """`(M, 3, 3)` corner coordinates `[element, corner, xyz]` (of `points` if given)."""
-        x = self.points if points is None else points
-        return x[self.triangles]
+        return _corners(self.points if points is None else points, self.triangles)
 
     def with_points(self, points) -> "TriMesh":
         """The same topology and sets with new node coordinates (e.g. a deformed shape)."""
@@ -86,6 +85,11 @@ class TriMesh(eqx.Module):
 
 
 @jax.jit
+@jax.jit  # eager calls (set-up): one program, not a gather and its index arithmetic
+def _corners(x, triangles):
+    return x[triangles]
+
+
 def triangle_normals(points, triangles) -> jax.Array:
     """`(M, 3)` area vectors `(x1 − x0) × (x2 − x0) / 2` (outward for an outward-oriented mesh)."""
     x = points[triangles]

@@ -377,6 +377,10 @@ def _update(path, problem, state, t, ns):
     return path.update(problem, state, t, ns)
 
 
+# The host driver's test between attempts: one program, not one per operation and attempt.
+_terminate = eqx.filter_jit(lambda path, state: path.terminate(state))
+
+
 def solve_host(path: PathFollower, problem: AbstractProblem, base, t0, targets, guess=None, *,
                f_scale=0.0, throw=True, callback=None, keep_states=False, error=ConvergenceError) -> HostSolution:
     """Follow the path through each of `targets` in turn, on the host.
@@ -405,7 +409,7 @@ def solve_host(path: PathFollower, problem: AbstractProblem, base, t0, targets, 
     for k, target in enumerate(targets):
         if k > 0:
             state = path.retarget(state, target)
-        while not bool(path.terminate(state)[0]):
+        while not bool(_terminate(path, state)[0]):
             t0_att = time.perf_counter()
             t, u0, ns = _propose(path, problem, state)
             b = state.base

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import check_positive
+from .._host_arrays import as_float
 
 READINGS = ("lateral", "literal")
 
@@ -121,7 +122,12 @@ def homogeneous_state(kin: Kinetics):
 def growth_rate(kin: Kinetics, D_u, D_v, k):
     """Largest real part of the eigenvalues of `J − k² diag(D_u, D_v)`: the linear growth rate
     of a plane wave of wavenumber `k` (rad per model length) about the homogeneous state."""
-    k2 = jnp.asarray(k, dtype=jnp.float64) ** 2
+    return _growth_rate(kin, as_float(D_u), as_float(D_v), as_float(k))
+
+
+@eqx.filter_jit  # the stability scan and its bisections: one program, not one per operation
+def _growth_rate(kin, D_u, D_v, k):
+    k2 = k**2
     J = jacobian(kin)
     a = J[0, 0] - k2 * D_u
     d = J[1, 1] - k2 * D_v

@@ -38,6 +38,7 @@ def _check_field(name, U, n):
     return U
 
 
+@jax.jit  # also called eagerly (`threshold`): one program, not one per operation
 def element_fraction_above(Ue, level):
     """`(M,)` exact area fraction of each triangle where the linear field with corner values
     `Ue (M, 3)` exceeds `level`."""
