@@ -26,7 +26,13 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# Byte-compile the package first (only changed files; well under a second): an editable install
+# writes no .pyc, and where PYTHONDONTWRITEBYTECODE is set (this project's CI box) every process
+# would compile jaxmorph's sources again, ≈ 0.3 s of each import (benchmarks/README.md, session 21).
+BYTECODE = $(PY) -m compileall -q jaxmorph
+
 demo: $(STAMP)
+	$(BYTECODE)
 	$(VENV)/bin/jaxmorph run c-shape --quick -o $(OUT)
 
 # Two workers, one test file per worker (files share compiled functions through module fixtures),
@@ -37,6 +43,7 @@ demo: $(STAMP)
 # (tests/conftest.py; the same kernels for the same small meshes recur across files).
 TEST_CACHE ?= $(CURDIR)/.pytest_cache/xla
 test: $(STAMP)
+	$(BYTECODE)
 	JAXMORPH_TEST_CACHE=$(TEST_CACHE) $(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 1/2 tests && \
 	JAXMORPH_TEST_CACHE=$(TEST_CACHE) $(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --part 2/2 tests
 
