@@ -84,12 +84,12 @@ class TriMesh(eqx.Module):
         return eqx.tree_at(lambda m: m.points, self, jnp.asarray(points))
 
 
-@jax.jit
 @jax.jit  # eager calls (set-up): one program, not a gather and its index arithmetic
 def _corners(x, triangles):
     return x[triangles]
 
 
+@jax.jit
 def triangle_normals(points, triangles) -> jax.Array:
     """`(M, 3)` area vectors `(x1 − x0) × (x2 − x0) / 2` (outward for an outward-oriented mesh)."""
     x = points[triangles]
