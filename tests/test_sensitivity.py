@@ -289,3 +289,30 @@ def test_material_virtual_work_gradient_is_the_residual_vjp(tube):
     plus = shell.ShellModel.build(tube.mesh, [shell.clamped("clamped")], element="mitc3+")
     with pytest.raises(ValueError, match="needs the MITC3 element"):
         shell.material_virtual_work(plus, state, params, lam)
+
+
+def test_two_program_gradient_equals_the_equilibriums(tube):
+    """`equilibrium_for_adjoint` (state, info, factorisation, element data) and `converged`
+    (a later program: no second solve, the element data held) give `jax.grad` of
+    `equilibrium`'s, with and without the forward's `prepared` (the design runner passes it:
+    no second `shell.prepare` in its gradient program)."""
+    model, solver, params = tube.model, tube.solver, tube.params
+    par, x = _design(tube, "angle")
+    obj = tube.objectives["target mismatch"]
+    with_a = lambda y: eqx.tree_at(lambda p: p.a, params, par.tensor(y, tube.frames))  # noqa: E731
+
+    def J_one(y):
+        p = with_a(y)
+        return obj(S.equilibrium(p, model, solver, OPTS), p)
+
+    st, info, fact, prepared = S.equilibrium_for_adjoint(with_a(x), model, solver, OPTS)
+    assert bool(info.converged)
+
+    def J_two(y, prep):
+        p = with_a(y)
+        return obj(S.converged(p, model, solver, st, fact, prep), p)
+
+    g1 = jax.grad(J_one)(x)
+    for prep in (prepared, None):
+        g2 = jax.grad(J_two)(x, prep)
+        assert float(jnp.linalg.norm(g2 - g1) / jnp.linalg.norm(g1)) <= 1e-10

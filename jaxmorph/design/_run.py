@@ -313,7 +313,7 @@ class DesignEvaluator:
         return self._solve(self.tensor(x))[0]
 
     def _solve(self, a):
-        """`(state, factorisation)` at the orientation tensors `a`, warm started (see
+        """`(state, (factorisation, prepared))` at the orientation tensors `a`, warm started (see
         `warm_start`); records the guess for the next call and counts Newton iterations.
 
         When the compiled solve fails (the warm start, then the load path with `max_halvings`
@@ -332,7 +332,9 @@ class DesignEvaluator:
             if res.reason or float(res.load_factor) < 1.0:
                 raise
             p = eqx.tree_at(lambda q: q.a, self.params, a)
-            st, fact = res.state, S.tangent_factorisation(p, self.model, self.solver, res.state)
+            prepared = _prepare_jit(self.model, p)
+            st = res.state
+            fact = (S.tangent_factorisation(p, self.model, self.solver, st, prepared), prepared)
             its = sum(res.iterations)
             self.n_host_solves += 1
         self.newton_iterations += int(its)
@@ -499,26 +501,29 @@ class _EvaluatorFun(eqx.Module):
 
 
 def _forward(a, params, model, solver, options, guess, use_guess):
+    """`(state, (factorisation, prepared), Newton iterations)`: the kept factorisation and the
+    solve's element data travel together to the gradient program."""
     p = eqx.tree_at(lambda q: q.a, params, a)
-    st, info = S.equilibrium_with_info(p, model, solver, options, guess, use_guess)
-    st = S.check_converged(st, info)
-    return st, S.tangent_factorisation(p, model, solver, st), info.iterations
+    st, info, fact, prepared = S.equilibrium_for_adjoint(p, model, solver, options, guess,
+                                                         use_guess)
+    return st, (fact, prepared), info.iterations
 
 
 def _gradient(a, xf, state, fact, params, model, solver, objective, par, frames):
     p = eqx.tree_at(lambda q: q.a, params, a)
     f = objective(state, p)
-    g = S.orientation_gradient(model, p, state, solver, fact, objective, par, xf, frames)
+    g = S.orientation_gradient(model, p, state, solver, fact[0], objective, par, xf, frames)
     return f, g
 
 
 def _gradient_autodiff(a, xf, state, fact, params, model, solver, objective, par, frames):
     """As `_gradient`, by autodiff: `jax.value_and_grad` through the parameterisation and the
-    implicit-differentiation equilibrium (`sensitivity.converged`: the forward's state and kept
-    factorisation, no second solve). `a` is `par.tensor(xf, frames)`, rebuilt inside."""
+    implicit-differentiation equilibrium (`sensitivity.converged`: the forward's state, kept
+    factorisation and element data `fact = (factorisation, prepared)`, no second solve and no
+    second `shell.prepare`). `a` is `par.tensor(xf, frames)`, rebuilt inside."""
     def J(x):
         p = eqx.tree_at(lambda q: q.a, params, par.tensor(x, frames))
-        return objective(S.converged(p, model, solver, state, fact), p)
+        return objective(S.converged(p, model, solver, state, *fact), p)
 
     return jax.value_and_grad(J)(xf)
 
@@ -550,6 +555,7 @@ def _design_tensor(x, n, k, filt, par, frames):
 
 
 _forward_jit = eqx.filter_jit(_forward)
+_prepare_jit = eqx.filter_jit(shell.prepare)  # the host fallback's element data
 _objective_jit = eqx.filter_jit(_objective)
 _gradient_jit = eqx.filter_jit(_gradient)
 _gradient_autodiff_jit = eqx.filter_jit(_gradient_autodiff)

@@ -6,8 +6,9 @@
   nearby equilibrium. `equilibrium_with_info` adds statistics (`check_converged` raises on its
   failure);
   `tangent_factorisation` factorises the tangent at a converged state; `converged(params,
-  model, solver, state, factorisation)` attaches the same implicit gradient to a state solved
-  earlier (a forward and its gradient in separate programs, no second solve).
+  model, solver, state, factorisation, prepared)` attaches the same implicit gradient to a state
+  solved earlier (a forward and its gradient in separate programs, no second solve);
+  `equilibrium_for_adjoint` is that forward (state, info, factorisation, the element data).
 - `volume_equilibrium(params, model, volume_ratio)`: the closed shell inflated to a prescribed
   cavity volume, `(state, pressure)`, differentiable the same way (a bordered adjoint: two
   transposed solves); where a pressure-controlled solve has no nearby equilibrium (near a
@@ -24,12 +25,13 @@ from ._equilibrium import (
     check_converged,
     converged,
     equilibrium,
+    equilibrium_for_adjoint,
     equilibrium_with_info,
     increment_cotangent,
     tangent_factorisation,
 )
 from ._volume import volume_equilibrium
 
-__all__ = ["volume_equilibrium", "EquilibriumInfo", "NewtonOptions", "check_converged", "converged", "equilibrium", "equilibrium_with_info",
+__all__ = ["volume_equilibrium", "EquilibriumInfo", "NewtonOptions", "check_converged", "converged", "equilibrium", "equilibrium_for_adjoint", "equilibrium_with_info",
            "increment_cotangent", "tangent_factorisation", "adjoint_vector",
            "orientation_cotangent", "orientation_gradient"]

@@ -169,12 +169,25 @@ def tangent_factorisation(params: ShellParams, model: ShellModel, solver, state:
     return solver.factor(Kc)
 
 
-@_equilibrium.def_fwd
-def _equilibrium_fwd(perturbed, params, model, solver, options, guess, use_guess):
+def equilibrium_for_adjoint(params: ShellParams, model: ShellModel, solver=None,
+                            options: NewtonOptions = NewtonOptions(), guess=None, use_guess=True):
+    """`(state, info, factorisation, prepared)`: the forward half of a gradient computed in two
+    programs. The converged `state` (a run-time error, as `equilibrium`'s, if the solve fails),
+    its `EquilibriumInfo`, the factorised tangent there (`tangent_factorisation`) and the
+    solve's element data `prepared` (`shell.prepare(model, params)`); `converged(params, model,
+    solver, state, factorisation, prepared)` then differentiates without a second solve or a
+    second `prepare`. Arguments as `equilibrium`'s."""
+    solver = as_solver(solver, model)
     state, info, prepared = _forward_prepared(params, model, solver, options, guess, use_guess)
     state = check_converged(state, info)
-    return state, (state, tangent_factorisation(params, model, solver, state, prepared),
-                   prepared)
+    return state, info, tangent_factorisation(params, model, solver, state, prepared), prepared
+
+
+@_equilibrium.def_fwd
+def _equilibrium_fwd(perturbed, params, model, solver, options, guess, use_guess):
+    state, _, fact, prepared = equilibrium_for_adjoint(params, model, solver, options, guess,
+                                                       use_guess)
+    return state, (state, fact, prepared)
 
 
 def increment_cotangent(state: ShellState, state_bar: ShellState):
@@ -242,29 +255,33 @@ def _implicit_vjp(state, fact, state_bar, perturbed, params, model, solver, prep
 
 
 @eqx.filter_custom_vjp
-def _converged(params, model, solver, state, factorisation):
+def _converged(params, model, solver, state, factorisation, prepared):
     return state
 
 
 @_converged.def_fwd
-def _converged_fwd(perturbed, params, model, solver, state, factorisation):
+def _converged_fwd(perturbed, params, model, solver, state, factorisation, prepared):
     return state, None
 
 
 @_converged.def_bwd
-def _converged_bwd(res, state_bar, perturbed, params, model, solver, state, factorisation):
-    return _implicit_vjp(state, factorisation, state_bar, perturbed, params, model, solver)
+def _converged_bwd(res, state_bar, perturbed, params, model, solver, state, factorisation,
+                   prepared):
+    return _implicit_vjp(state, factorisation, state_bar, perturbed, params, model, solver,
+                         jax.lax.stop_gradient(prepared))
 
 
 def converged(params: ShellParams, model: ShellModel, solver, state: ShellState,
-              factorisation) -> ShellState:
+              factorisation, prepared=None) -> ShellState:
     """`state`, an equilibrium already solved at `params` (load factor 1), made differentiable
     w.r.t. `params` by the implicit function theorem, exactly as `equilibrium`'s output: the
     backward pass is one transposed solve with `factorisation` (`tangent_factorisation` at
     `state`) and one residual VJP. For a forward solve and its gradient in separate programs
     (e.g. an optimiser that evaluates trial points without gradients): `jax.grad` of
-    `J(converged(params, model, solver, state, fact))` with no second Newton solve."""
-    return _converged(params, model, as_solver(solver, model), state, factorisation)
+    `J(converged(params, model, solver, state, fact))` with no second Newton solve.
+    `prepared`: the solve's `shell.prepare(model, params)` (`equilibrium_for_adjoint` returns
+    it; held in the backward pass, as the geometry is), else computed there."""
+    return _converged(params, model, as_solver(solver, model), state, factorisation, prepared)
 
 
 def equilibrium(params: ShellParams, model: ShellModel, solver=None,
