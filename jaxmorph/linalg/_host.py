@@ -245,9 +245,10 @@ def _name_mkl_library() -> None:
 
     pypardiso looks for `mkl_rt` with a recursive glob over `sys.prefix` on every construction
     unless `PYPARDISO_MKL_RT` names it (0.3–0.4 s each: a third of the README example's cached
-    run), and constructs one as it is imported (`pypardiso.scipy_aliases`): call this first. The `mkl` wheel puts it in `sys.prefix/lib` (or the user base's): look there, not
-    below; if it is elsewhere pypardiso's own search still runs, once (`_PardisoEngine._new`
-    then names what it found).
+    run), and constructs one as it is imported (`pypardiso.scipy_aliases`): call this first.
+    The `mkl` wheel puts it in `sys.prefix/lib` (or the user base's): look there, not below; if
+    it is elsewhere pypardiso's own search still runs, once (`_PardisoEngine._new` then names
+    what it found).
     """
     import glob
     import os

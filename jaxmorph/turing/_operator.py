@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host_arrays import traced
 from ..materials import fibre_orientation_tensor
 from ..mesh import element_geometry
 from ._native import candidate_orders, choose_order
@@ -232,7 +233,7 @@ def _assembled(corners, tri, a_nodes, D_coef, pos, n, width):
 def _concrete_uv(geometry):
     """The geometry's surface coordinates `uv` as a host array, or None (none, or traced)."""
     uv = getattr(geometry, "uv", None)
-    return None if uv is None or isinstance(uv, jax.core.Tracer) else np.asarray(uv)
+    return None if uv is None or traced(uv) else np.asarray(uv)
 
 
 def to_dense_stiffness(op: SurfaceOperator):
