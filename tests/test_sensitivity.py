@@ -280,8 +280,9 @@ def test_material_virtual_work_gradient_is_the_residual_vjp(tube):
         def via_work(q):
             return shell.material_virtual_work(model, state, eqx.tree_at(diff, params, q), lam)
 
-        g_ref = jax.grad(via_residual)(diff(params))
-        g = jax.grad(via_work)(diff(params))
+        # jitted: eager `jax.grad` of the scanned element map compiles ≈ 800 one-op programs
+        g_ref = jax.jit(jax.grad(via_residual))(diff(params))
+        g = jax.jit(jax.grad(via_work))(diff(params))
         ref_flat = jax.flatten_util.ravel_pytree(g_ref)[0]
         flat = jax.flatten_util.ravel_pytree(g)[0]
         assert float(jnp.max(jnp.abs(ref_flat))) > 1e-6, name
