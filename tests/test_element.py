@@ -17,13 +17,19 @@ from jaxmorph.verify import NeoHookeanShell
 def test_director_derivatives_match_ad(ab):
     """Closed-form first and second derivatives of the Rodrigues director map equal AD of
     `rotate_director`, on both sides of the series switch-overs (φ² = 1e-4, 1e-2)."""
+    (d, J, H), (d_ad, J_ad, H_ad) = _director_forms(jnp.asarray(ab))
+    np.testing.assert_allclose(d, d_ad, atol=1e-15)
+    np.testing.assert_allclose(J, J_ad, atol=1e-14)
+    np.testing.assert_allclose(H, H_ad, atol=1e-13)
+
+
+@jax.jit
+def _director_forms(z):
+    """The closed forms and AD (`jax.jacfwd`, `jax.hessian`) of the director map at `z`: one
+    program for every `z`."""
     triad = mesh.frames_from_normals(jnp.array([0.3, -0.2, 0.93]), jnp.array([1.0, 0.0, 0.0]))
-    f = lambda z: shell.rotate_director(triad, z[0], z[1])
-    z = jnp.asarray(ab)
-    d, J, H = shell.director_derivatives(triad, z[0], z[1])
-    np.testing.assert_allclose(d, f(z), atol=1e-15)
-    np.testing.assert_allclose(J, jax.jacfwd(f)(z), atol=1e-14)
-    np.testing.assert_allclose(H, jax.hessian(f)(z), atol=1e-13)
+    f = lambda z: shell.rotate_director(triad, z[0], z[1])  # noqa: E731
+    return shell.director_derivatives(triad, z[0], z[1]), (f(z), jax.jacfwd(f)(z), jax.hessian(f)(z))
 
 
 def _panel(law):
@@ -159,13 +165,22 @@ def test_neo_hookean_closed_form_stress_and_tangent(eps):
     """The closed-form plane-stress stress and condensed tangent of `NeoHookeanShell` equal AD of
     its energy density (the default `stress_and_tangent`), and the stress's derivative w.r.t.
     `C10` (through the differentiated local Newton step) equals a finite difference."""
-    eps = jnp.asarray(eps)
+    # the central difference's step: 1.6e-4 of C10 (0.643); truncation (h²) ≈ 5e-9 of the
+    # slope, the local Newton's round-off in s over 2h below that (at h = 1e-6 the round-off
+    # alone, ≈ 1e-16 / 1e-6, reached 1.7e-7 of the slope in the jitted program)
+    s, C, s_ad, C_ad, dsdc, fd = _neo_hookean_forms(jnp.asarray(eps), 1e-4)
+    np.testing.assert_allclose(s, s_ad, rtol=1e-12, atol=1e-14 * np.abs(s_ad).max())
+    np.testing.assert_allclose(C, C_ad, rtol=1e-12, atol=1e-14 * np.abs(C_ad).max())
+    np.testing.assert_allclose(dsdc, fd, rtol=1e-7)
+
+
+@jax.jit
+def _neo_hookean_forms(eps, h):
+    """The closed forms, AD of the energy density, ∂s/∂C10 by `jax.jacfwd` and its central
+    difference: one program for both strains (eager, ≈ 280 one-op programs)."""
     mat = NeoHookeanShell.of(materials.STIFF)
     s, C = mat.stress_and_tangent_prepared(eps, mat.prepare(jnp.eye(3), jnp.eye(3)))
     s_ad, C_ad = shell.AbstractShellMaterial.stress_and_tangent(mat, eps, jnp.eye(3), jnp.eye(3))
-    np.testing.assert_allclose(s, s_ad, rtol=1e-12, atol=1e-14 * np.abs(s_ad).max())
-    np.testing.assert_allclose(C, C_ad, rtol=1e-12, atol=1e-14 * np.abs(C_ad).max())
-    f = lambda c10: NeoHookeanShell(c10, mat.D1).stress_and_tangent(eps)[0]
-    h = 1e-6
+    f = lambda c10: NeoHookeanShell(c10, mat.D1).stress_and_tangent(eps)[0]  # noqa: E731
     fd = (f(mat.C10 + h) - f(mat.C10 - h)) / (2 * h)
-    np.testing.assert_allclose(jax.jacfwd(f)(mat.C10), fd, rtol=1e-7)
+    return s, C, s_ad, C_ad, jax.jacfwd(f)(mat.C10), fd

@@ -22,7 +22,7 @@ def _fibre(angle):
 
 
 def _rotation(angle):
-    c, s = np.cos(angle), np.sin(angle)
+    c, s = jnp.cos(angle), jnp.sin(angle)
     return jnp.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
@@ -71,18 +71,26 @@ def test_equal_phases_are_the_neo_hookean_law():
     assert float(jnp.max(jnp.abs(C - C0))) < 1e-11 * float(jnp.max(jnp.abs(C0)))
 
 
-@pytest.mark.parametrize("angle", [0.0, 0.7, np.pi / 2, 2.5])
-def test_stress_and_tangent_are_the_energy_derivatives(angle):
-    frame, a = _rotation(0.3), _fibre(angle)
-    W = lambda e: LAW.energy_density(shell_voigt_to_lamina(e), frame, a)
+@jax.jit
+def _derivatives(frame, a):
+    """The law's stress and tangent, `jax.grad` of its energy, `jax.jacfwd` of its stress, and
+    the tractions' jump across the stripes at the solution (one program for every angle: the
+    law eager compiles ≈ 280 one-op programs per call)."""
+    W = lambda e: LAW.energy_density(shell_voigt_to_lamina(e), frame, a)  # noqa: E731
     s, C = LAW.stress_and_tangent(EPS, frame, a)
-    assert float(jnp.max(jnp.abs(s - jax.grad(W)(EPS)))) < 1e-10 * float(jnp.max(jnp.abs(s)))
     Cj = jax.jacfwd(lambda e: LAW.stress_and_tangent(e, frame, a)[0])(EPS)
-    assert float(jnp.max(jnp.abs(C - Cj))) < 1e-9 * float(jnp.max(jnp.abs(C)))
-    # the tractions across the stripes are equal in the two phases at the solution
     e = verify.stripe_rotation(frame, a) @ EPS
     es, ef = LAW._phases(e, LAW._jump(e))
     jump = LAW.stiff.stress_and_tangent(es)[0] - LAW.soft.stress_and_tangent(ef)[0]
+    return s, C, jax.grad(W)(EPS), Cj, jump
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.7, np.pi / 2, 2.5])
+def test_stress_and_tangent_are_the_energy_derivatives(angle):
+    s, C, dW, Cj, jump = _derivatives(_rotation(0.3), _fibre(angle))
+    assert float(jnp.max(jnp.abs(s - dW))) < 1e-10 * float(jnp.max(jnp.abs(s)))
+    assert float(jnp.max(jnp.abs(C - Cj))) < 1e-9 * float(jnp.max(jnp.abs(C)))
+    # the tractions across the stripes are equal in the two phases at the solution
     assert float(jnp.max(jnp.abs(jump[jnp.array([1, 2, 4])]))) < 1e-12
     assert float(jnp.max(jnp.abs(jump[jnp.array([0, 3])]))) > 1e-3  # shared strain, not stress
 
@@ -90,17 +98,20 @@ def test_stress_and_tangent_are_the_energy_derivatives(angle):
 def test_objective_in_plane_and_differentiable_in_the_orientation():
     """Turning the lamina frame and the stripes together leaves the energy unchanged; the
     stress's derivative w.r.t. the stripe angle matches a central difference."""
-    E = shell_voigt_to_lamina(EPS)
-    W0 = LAW.energy_density(E, jnp.eye(3), _fibre(0.4))
-    # the same strain seen from a frame turned by β, the stripes turned with it
-    beta = 0.9
-    R = _rotation(beta)
-    W1 = LAW.energy_density(E, R, R.T @ _fibre(0.4) @ R)
+    # one program (the law's jump solve is costly to compile)
+    @jax.jit
+    def energies_and_slope(beta, t, h):
+        E = shell_voigt_to_lamina(EPS)
+        W0 = LAW.energy_density(E, jnp.eye(3), _fibre(t))
+        # the same strain seen from a frame turned by β, the stripes turned with it
+        R = _rotation(beta)
+        W1 = LAW.energy_density(E, R, R.T @ _fibre(t) @ R)
+        f = lambda t: jnp.sum(LAW.stress_and_tangent(EPS, jnp.eye(3), _fibre(t))[0])  # noqa: E731
+        return W0, W1, jax.grad(f)(t), (f(t + h) - f(t - h)) / (2 * h)
+
+    W0, W1, slope, central = energies_and_slope(0.9, 0.4, 1e-6)
     assert float(W1) == pytest.approx(float(W0), rel=1e-12)
-    f = lambda t: jnp.sum(LAW.stress_and_tangent(EPS, jnp.eye(3), _fibre(t))[0])
-    h = 1e-6
-    assert float(jax.grad(f)(0.4)) == pytest.approx(float((f(0.4 + h) - f(0.4 - h)) / (2 * h)),
-                                                   rel=1e-6)
+    assert float(slope) == pytest.approx(float(central), rel=1e-6)
 
 
 def test_designs_choose_the_print_laminate_and_bad_combinations_are_refused():
@@ -121,6 +132,28 @@ def test_designs_choose_the_print_laminate_and_bad_combinations_are_refused():
         verify.StripeLaminate.of(STIFF, SOFT, 1.0)
 
 
+def _print_law_programs():
+    """The default print laminate's stress and tangent with its jump solve's mismatch, the
+    mismatch at a given jump, and one full Newton step of the jump solve: jitted once for the
+    three strains below."""
+    from jaxmorph.shell._laminate import _mismatch
+
+    law = verify.StripeLaminate.of()
+
+    def solved(e):
+        s, C = law.laminate_stress_and_tangent(e)
+        return s, C, _mismatch(law, e, law._jump(e))[0]
+
+    def full_step(e, d):
+        r_d, H_d = _mismatch(law, e, d)
+        return d - jnp.linalg.solve(H_d, r_d)
+
+    return jax.jit(solved), jax.jit(lambda e, d: _mismatch(law, e, d)), jax.jit(full_step)
+
+
+_PRINT_LAW_SOLVED, _PRINT_LAW_MISMATCH, _PRINT_LAW_FULL_STEP = _print_law_programs()
+
+
 @pytest.mark.parametrize("eps", [[0.2, 0.5, 0.05, 0.01, 0.0], [0.0, 1.0, 0.05, 0.01, 0.0],
                                  [0.0, -0.2, 0.05, 0.01, 0.0]])
 def test_large_strains_equal_the_tractions_where_full_newton_steps_diverge(eps):
@@ -128,18 +161,13 @@ def test_large_strains_equal_the_tractions_where_full_newton_steps_diverge(eps):
     pair, half stiff) the damped jump solve equalises the phases' tractions across the stripes
     to round-off, with finite stresses; plain full Newton steps from the iso-strain state
     (the undamped solve) diverge or stall there at the first two strains."""
-    from jaxmorph.shell._laminate import _mismatch
-
-    law = verify.StripeLaminate.of()
     e = jnp.asarray(eps)
-    s, C = law.laminate_stress_and_tangent(e)
+    s, C, r = _PRINT_LAW_SOLVED(e)
     assert np.isfinite(np.asarray(s)).all() and np.isfinite(np.asarray(C)).all()
-    r, _ = _mismatch(law, e, law._jump(e))
     assert float(jnp.linalg.norm(r)) <= 1e-12 * float(jnp.abs(s).max())
     if eps[1] > 0:
         d = jnp.zeros(3)
         for _ in range(10):  # full Newton steps
-            r_d, H_d = _mismatch(law, e, d)
-            d = d - jnp.linalg.solve(H_d, r_d)
-        r_full, _ = _mismatch(law, e, d)
+            d = _PRINT_LAW_FULL_STEP(e, d)
+        r_full, _ = _PRINT_LAW_MISMATCH(e, d)
         assert not float(jnp.linalg.norm(r_full)) <= 1e-6 * float(jnp.abs(s).max())

@@ -149,4 +149,4 @@ def test_isotropy_node_numbering():
         sign.append(np.linalg.det(np.eye(3)[p]))
     np.testing.assert_allclose(np.array(U) * np.array(sign), U[0], rtol=1e-12)
     assert U[0] > 0
-    assert abs(U[0] / float(element_strain_energy(x, d, X, V, t, a, mat)) - 1) > 1e-3
+    assert abs(U[0] / float(jax.jit(element_strain_energy)(x, d, X, V, t, a, mat)) - 1) > 1e-3

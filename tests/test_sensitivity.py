@@ -313,7 +313,8 @@ def test_two_program_gradient_equals_the_equilibriums(tube):
         p = with_a(y)
         return obj(S.converged(p, model, solver, st, fact, prep), p)
 
-    g1 = jax.grad(J_one)(x)
+    # jitted, as the design runner runs them (eager `jax.grad` compiles ≈ 350 one-op programs)
+    g1 = jax.jit(jax.grad(J_one))(x)
     for prep in (prepared, None):
-        g2 = jax.grad(J_two)(x, prep)
+        g2 = eqx.filter_jit(jax.grad(J_two))(x, prep)
         assert float(jnp.linalg.norm(g2 - g1) / jnp.linalg.norm(g1)) <= 1e-10

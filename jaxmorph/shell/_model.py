@@ -859,6 +859,7 @@ def prescribed_increment(model: ShellModel, state: ShellState, params: ShellPara
     return jnp.where(model.fixed & (jnp.arange(model.n_dofs) % 5 < 3), D, 0.0)
 
 
+@eqx.filter_jit  # one program per mesh, not one per operation (eager: ≈ 150 small programs)
 def element_stresses(model: ShellModel, state: ShellState, params: ShellParams):
     """Mid-surface second Piola–Kirchhoff stress at element centroids.
 
