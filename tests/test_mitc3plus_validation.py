@@ -7,7 +7,6 @@ two test workers share the load)."""
 import importlib.util
 import pathlib
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -31,7 +30,7 @@ def test_membrane_patch_test(membrane_patch):
     res = shell.solve(model, params, n_steps=2)
     np.testing.assert_allclose(res.state.x, X @ F.T, atol=1e-10)
     np.testing.assert_allclose(res.state.directors, np.tile([0.0, 0.0, 1.0], (m.n_nodes, 1)), atol=1e-9)
-    _, _, Sg = jax.jit(shell.element_stresses)(model, res.state, params)
+    _, _, Sg = shell.element_stresses(model, res.state, params)
     np.testing.assert_allclose(Sg, np.broadcast_to(Sg[0], Sg.shape), atol=1e-8 * np.abs(Sg).max())
 
 
