@@ -245,12 +245,22 @@ def test_print_moduli_example_config_is_the_laminate_of_the_print():
     assert c.problem.material["law"] == "composite"
     assert c.problem.load["thickness"] == 1.0 and c.verify["match_rule"] == "shape"
     assert c.problem.objective["twist_deg"] == 0.0
-    # the C's: the same laminate; the pattern on the twice-refined design mesh, printed on it
-    # refined once more
+    # the C's: the same laminate; the pattern formed and printed on the thrice-refined design
+    # mesh (the run's own "print" level for this tube)
     c = pipeline.load_config("c-shape", ex.with_name("c_print_moduli.toml"), quick=True)
     assert {k: c.problem.material[k] for k in lam} == pytest.approx(lam, rel=1e-15)
     assert c.problem.load == {"pressure_kpa": 6.0, "thickness": 1.0}
-    assert c.pattern["refine"] == 2 and c.verify["refine"] == 1
+    assert c.pattern["refine"] == 3 and c.verify["refine"] == 0
+    # and that level is the run's own `refine = "print"` for this tube and wall
+    from jaxmorph import mesh, turing
+
+    g, p = c.problem.geometry, c.pattern
+    tube = mesh.closed_tube(g["length"], g["radius"], g["n_circ"], g["n_axial"], caps=g["caps"],
+                            diagonals=g["diagonals"])
+    model = turing.TuringModel(
+        diffusion=turing.Diffusion(l_u=p["l"], l_v=p["l"], w=p["w"], reading=p["reading"]),
+        length_unit=p["length_unit"])
+    assert pipeline.print_refine_levels(tube, model, c.verify["thickness"]) == c.pattern["refine"]
     # both keep the closest print of four pattern candidates
     assert c.pattern["candidates"] == 4
     assert pipeline.load_config("s-shape", ex).pattern["candidates"] == 4
