@@ -76,8 +76,8 @@ def composite():
     return materials.rule_of_mixtures()
 
 
-# Seconds per file (its tests' durations summed, a full `make test` of a fresh clone with
-# `--durations=0`, 2026-12-20, session 12, the box under load: relative weights). `make test`
+# Seconds per file (its tests' durations summed, both parts of `make test`'s pytest with
+# `--durations=0` and an empty test cache, session 23, idle 2-core box: relative weights). `make test`
 # runs `--dist loadfile --no-loadscope-reorder`, so the two workers take whole files in the
 # order below (longest first: the files that start last are short, and the workers end
 # together; xdist's default order, most tests first, put e.g. the 39 quick tests of
@@ -86,17 +86,18 @@ def composite():
 # the part with the least so far; dealing them out in turn left part 1 with 880 s of the
 # suite's 1 480). Files not named weigh `UNKNOWN_SECONDS`, after these.
 FILE_SECONDS = {
-    "test_design.py": 193, "test_sensitivity.py": 138, "test_refine.py": 150,
-    "test_element.py": 85, "test_native_element.py": 60, "test_mitc3plus_validation.py": 70, "test_mitc3plus.py": 67,
-    "test_verify.py": 78, "test_bad_input.py": 59, "test_shell_validation.py": 56,
-    "test_run.py": 85, "test_notebooks.py": 54, "test_sweep.py": 53, "test_turing_model.py": 50,
-    "test_shell.py": 48, "test_turing_pattern.py": 45, "test_optim_driver.py": 43,
-    "test_newton.py": 37, "test_laminate.py": 40, "test_match.py": 36, "test_mma.py": 26,
-    "test_turing_cli.py": 24,
-    "test_gcmma.py": 21, "test_turing_native.py": 25, "test_turing_diffrax.py": 20, "test_verify_cli.py": 18,
-    "test_compile.py": 18, "test_shape_objectives.py": 13, "test_newton_check.py": 13,
-    "test_materials.py": 11, "test_checkpoint.py": 11, "test_mesh.py": 10, "test_linalg.py": 9,
-    "test_io.py": 6, "test_export.py": 6, "test_orientation.py": 5, "test_tube.py": 4}
+    "test_design.py": 150, "test_sensitivity.py": 131, "test_native_element.py": 78,
+    "test_mitc3plus.py": 65, "test_mitc3plus_validation.py": 60, "test_refine.py": 57,
+    "test_laminate.py": 48, "test_run.py": 46, "test_bad_input.py": 46, "test_verify.py": 44,
+    "test_element.py": 44, "test_turing_model.py": 42, "test_optim_driver.py": 35,
+    "test_notebooks.py": 31, "test_mma.py": 30, "test_turing_pattern.py": 30, "test_sweep.py": 29,
+    "test_shell.py": 26, "test_newton.py": 25, "test_shell_validation.py": 24,
+    "test_turing_native.py": 24, "test_turing_cli.py": 22, "test_gcmma.py": 18,
+    "test_compile.py": 17, "test_turing_diffrax.py": 14, "test_match.py": 11,
+    "test_checkpoint.py": 10, "test_materials.py": 8, "test_verify_cli.py": 7,
+    "test_shape_objectives.py": 7, "test_linalg.py": 6, "test_mesh.py": 6,
+    "test_newton_check.py": 5, "test_export.py": 4, "test_io.py": 4, "test_tube.py": 4,
+    "test_orientation.py": 3}
 UNKNOWN_SECONDS = 5
 
 
