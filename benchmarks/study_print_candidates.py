@@ -6,7 +6,8 @@ Each row is one `jaxmorph run CASE --quick` of the design in the print's linear 
 `verify.modulus_ratio_materials(R)`: the S7 stiff phase and one R times softer; 1 mm wall, the
 design load scaled by 60.26 / R from the example configs'), with `[pattern] candidates = N`: N Turing patterns of the one design (seeds 0 … N−1), each printed and compared
 with the design at the matched load; the run keeps the closest. The table lists every seed's
-RMS / L, their mean and spread, and the kept one's.
+RMS / L, their mean and spread, the kept one's, and the ranges over the seeds of the
+patterns' S5 order parameter and mean stripe–fibre angle.
 
     python benchmarks/study_print_candidates.py [--cases c-shape,s-shape] [--ratios 10,20,60,100]
         [--candidates 4] [--out /tmp/print_candidates]
@@ -52,6 +53,16 @@ def _toml(d: dict) -> str:
                      for sec, t in d.items())
 
 
+def _stripes(out: Path, rows) -> str:
+    """The candidates' S5 stripe statistics (`pattern/candidates/seed_K/pattern/stats.json`):
+    the ranges of the order parameter and of the mean stripe–fibre angle over the seeds."""
+    s5 = [json.loads((out / "pattern" / "candidates" / f"seed_{x['seed']}" / "pattern" /
+                      "stats.json").read_text())["s5"] for x in rows]
+    rng = lambda k, f: "–".join(dict.fromkeys(  # noqa: E731
+        format(v, f) for v in (min(d[k] for d in s5), max(d[k] for d in s5))))
+    return f"{rng('order_parameter', '.3f')}, {rng('mean_angle_deg', '.1f')}°"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default="c-shape,s-shape")
@@ -60,8 +71,9 @@ def main():
     ap.add_argument("--out", default="/tmp/print_candidates")
     a = ap.parse_args()
     print("| case | R | design load (kPa) | design: bend, centreline RMS | RMS / L per seed (matched "
-          "load) | mean ± sd | kept: seed, RMS / L, load (kPa) | run wall / CPU s |")
-    print("|---|---|---|---|---|---|---|---|")
+          "load) | mean ± sd | kept: seed, RMS / L, load (kPa) | stripes: order, mean angle to "
+          "the fibres | run wall / CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for case in a.cases.split(","):
         for r in [float(v) for v in a.ratios.split(",")]:
             cfg = config(case, r, a.candidates)
@@ -91,7 +103,8 @@ def main():
                   + (f"{100 * statistics.mean(ok):.2f} ± {100 * statistics.stdev(ok):.2f} %"
                      if len(ok) > 1 else "—")
                   + f" | {kept['seed']}, {100 * m.get('rms_over_length', float('nan')):.2f} %, "
-                  f"{m.get('load_kPa', float('nan')):.3g} | {w:.0f} / {c:.0f} |", flush=True)
+                  f"{m.get('load_kPa', float('nan')):.3g} | {_stripes(out, rows)} | "
+                  f"{w:.0f} / {c:.0f} |", flush=True)
             (out / "study_row.json").write_text(json.dumps({"per_seed": per, "kept": kept}))
 
 
