@@ -252,15 +252,9 @@ def test_print_moduli_example_config_is_the_laminate_of_the_print():
     assert c.problem.load == {"pressure_kpa": 6.0, "thickness": 1.0}
     assert c.pattern["refine"] == 3 and c.verify["refine"] == 0
     # and that level is the run's own `refine = "print"` for this tube and wall
-    from jaxmorph import mesh, turing
-
-    g, p = c.problem.geometry, c.pattern
-    tube = mesh.closed_tube(g["length"], g["radius"], g["n_circ"], g["n_axial"], caps=g["caps"],
-                            diagonals=g["diagonals"])
-    model = turing.TuringModel(
-        diffusion=turing.Diffusion(l_u=p["l"], l_v=p["l"], w=p["w"], reading=p["reading"]),
-        length_unit=p["length_unit"])
-    assert pipeline.print_refine_levels(tube, model, c.verify["thickness"]) == c.pattern["refine"]
+    tube = c.problem.build().mesh
+    assert pipeline.print_refine_levels(tube, pipeline.pattern_model(c.pattern),
+                                        c.verify["thickness"]) == c.pattern["refine"]
     # both keep the closest print of four pattern candidates
     assert c.pattern["candidates"] == 4
     assert pipeline.load_config("s-shape", ex).pattern["candidates"] == 4

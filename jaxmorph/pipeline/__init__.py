@@ -14,11 +14,11 @@ deformed_shapes.png`, `report.md` (relative links to the figures) and `summary.j
 """
 
 from ._config import (PRINT_MIN_EDGE, QUICK, STAGE_SCHEMA, RunConfig, config_from_dict, load_config,
-                      print_refine_levels)
+                      pattern_model, print_refine_levels)
 from ._report import FIGURES, REFINE_FIGURES, overlay_figure, shapes_figure, write_report
 from ._run import STAGE_FILES, STAGES, design_resumable, run_pipeline, stage_finished
 
-__all__ = ["PRINT_MIN_EDGE", "print_refine_levels", "QUICK", "STAGE_SCHEMA", "RunConfig", "config_from_dict", "load_config", "FIGURES",
+__all__ = ["PRINT_MIN_EDGE", "print_refine_levels", "pattern_model", "QUICK", "STAGE_SCHEMA", "RunConfig", "config_from_dict", "load_config", "FIGURES",
            "REFINE_FIGURES",
            "shapes_figure", "overlay_figure", "write_report", "STAGE_FILES", "STAGES", "run_pipeline",
            "stage_finished", "design_resumable"]

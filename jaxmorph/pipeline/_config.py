@@ -39,6 +39,17 @@ def print_refine_levels(mesh, model, thickness: float, min_edge: float = PRINT_M
         level -= 1
     return level
 
+def pattern_model(pattern: dict):
+    """The `turing.TuringModel` of a run's `[pattern]` section (`RunConfig.pattern`: its `l`
+    (l_u = l_v), `w`, `reading` and `length_unit`)."""
+    from .. import turing
+
+    return turing.TuringModel(
+        diffusion=turing.Diffusion(l_u=pattern["l"], l_v=pattern["l"], w=pattern["w"],
+                                   reading=pattern["reading"]),
+        length_unit=pattern["length_unit"])
+
+
 STAGE_SCHEMA: dict[str, dict[str, tuple]] = {
     "pattern": {
         "fraction": ((int, float), 0.5, "open_fraction"),

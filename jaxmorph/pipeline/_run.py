@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .. import _jit_memory
 from ._candidates import CANDIDATES_FILE, choose_pattern
-from ._config import RunConfig, print_refine_levels
+from ._config import RunConfig, pattern_model, print_refine_levels
 
 # the file whose presence marks a finished stage (each stage writes it last)
 STAGE_FILES = {"design": "summary.json", "pattern": "stats.json", "refine": "refine.json",
@@ -120,9 +120,7 @@ def run_pipeline(config: RunConfig, out_dir, resume: bool = False, progress=sys.
             design.run_design(config.problem, d, resume=cont, progress=progress)
         elif stage == "pattern":
             p = config.pattern
-            model = turing.TuringModel(
-                diffusion=turing.Diffusion(l_u=p["l"], l_v=p["l"], w=p["w"], reading=p["reading"]),
-                length_unit=p["length_unit"])
+            model = pattern_model(p)
             level = p["refine"]
             if level == "print":
                 mesh, _, _ = turing.read_design(out / "design")
