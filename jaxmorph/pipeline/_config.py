@@ -39,6 +39,7 @@ def print_refine_levels(mesh, model, thickness: float, min_edge: float = PRINT_M
         level -= 1
     return level
 
+
 def pattern_model(pattern: dict):
     """The `turing.TuringModel` of a run's `[pattern]` section (`RunConfig.pattern`: its `l`
     (l_u = l_v), `w`, `reading` and `length_unit`)."""
